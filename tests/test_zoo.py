@@ -95,6 +95,20 @@ def test_medium_replay_and_medium_expert_layout(zoo_env):
     assert rnd.metadata["policy"] == "uniform random actions"
 
 
+def test_reexported_policies_are_not_served_stale_datasets(zoo_env, tmp_path, monkeypatch):
+    first = collect.make("hopper-medium", size=300)
+    policies = tmp_path / "policies"
+    subprocess.run(["cp", "-r", str(zoo_env / "policies"), str(policies)], check=True)
+    man = json.loads((policies / "hopper" / "manifest.json").read_text())
+    man["steps"] += 1  # as a re-export after more training would change it
+    (policies / "hopper" / "manifest.json").write_text(json.dumps(man))
+    monkeypatch.setenv("BOSA_ZOO_POLICIES", str(policies))
+    second = collect.make("hopper-medium", size=300)
+    assert first.exists() and second.exists() and first != second
+    row = next(r for r in collect.list_names() if r["name"] == "hopper-medium")
+    assert row["cached"] == "size300-seed0"  # the stale file is not listed
+
+
 def test_corrupted_policy_is_refused(zoo_env, tmp_path, monkeypatch):
     policies = tmp_path / "policies"
     subprocess.run(["cp", "-r", str(zoo_env / "policies"), str(policies)], check=True)

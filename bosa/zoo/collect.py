@@ -95,8 +95,18 @@ def manifest(variant: str, root: Path | None = None) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def policy_tag(variant: str, quality: str) -> str:
+    """Cache-file suffix naming the shipped policies a dataset comes from (a hash of their
+    manifest), so that re-exporting a variant never serves datasets of its old policies."""
+    if quality == "random":
+        return ""
+    path = policies_dir() / variant / "manifest.json"
+    return "-policies" + hashlib.sha256(path.read_bytes()).hexdigest()[:10] if path.exists() else ""
+
+
 def cache_path(name: str, size: int, seed: int) -> Path:
-    return datasets_dir() / name / f"size{size}-seed{seed}.npz"
+    tag = policy_tag(*parse_name(name))
+    return datasets_dir() / name / f"size{size}-seed{seed}{tag}.npz"
 
 
 def default_size(variant: str, quality: str) -> int:
@@ -115,7 +125,9 @@ def list_names() -> list[dict]:
         for q in ("random", "medium", "medium-replay", "expert", "medium-expert"):
             name = f"{variant}-{q}"
             ok = q == "random" or has_policies
-            cached = sorted(p.stem for p in (datasets_dir() / name).glob("size*-seed*.npz"))
+            tag = policy_tag(variant, q)
+            files = (datasets_dir() / name).glob(f"size*-seed*{tag}.npz")
+            cached = sorted(p.stem.removesuffix(tag) for p in files if tag or "-policies" not in p.stem)
             rows.append({"name": name, "available": "yes" if ok else "no (zoo not trained)", "cached": ", ".join(cached) or "-"})
     return rows
 
