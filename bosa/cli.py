@@ -235,6 +235,47 @@ def eval_cmd(
     )
 
 
+@app.command("sweep")
+def sweep_cmd(
+    spec: Path = typer.Argument(..., help="a sweep spec (TOML), e.g. sweeps/validate-spot.toml"),
+    backend: str = typer.Option("local", help="where runs execute: local"),
+    workers: int = typer.Option(1, help="runs trained at once, each in its own process"),
+    only: list[str] = typer.Option([], help="train only these runs of the spec (repeatable)"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="list the runs and their status, train nothing"),
+):
+    """Train every run of a spec (skipping finished ones, resuming partial ones), then report."""
+    from bosa import report, sweep
+
+    if dry_run:
+        out, runs = sweep.load(spec)
+        for r in runs:
+            console.print(f"{r.status():8} {r.out}: bosa train {' '.join(r.command())}")
+        return
+    out = sweep.run(spec, backend, workers, tuple(only), log=console.print)
+    _print_report(*report.write(out))
+
+
+def _print_report(rows: list[dict], root: Path):
+    table = Table(title=f"{root}: D4RL normalized score in the target env, mean ± std over seeds")
+    for col in rows[0]:
+        table.add_column(col)
+    for r in rows:
+        table.add_row(*(escape(v) for v in r.values()))
+    console.print(table)
+    console.print(f"written: {root / 'report.md'}, {root / 'report.tex'}, {root / 'report.png'}")
+
+
+@app.command("report")
+def report_cmd(
+    runs_dir: Path = typer.Argument(..., help="a folder of run directories (a sweep's output, runs/)"),
+    last: int = typer.Option(3, help="also average each seed's final LAST evaluations"),
+):
+    """Tables (markdown, LaTeX) and learning curves of every run below RUNS_DIR, grouped over seeds."""
+    from bosa import report
+
+    _print_report(*report.write(runs_dir, last))
+
+
 @app.command("bench")
 def bench_cmd(
     only: list[str] = typer.Option([], help="benchmark only these (repeatable): cvae-behavior, cvae-transition-x5, or an algorithm"),

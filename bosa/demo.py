@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bosa import algos, train
+from bosa import algos, report, train
 from bosa.zoo import collect
 
 
@@ -53,29 +53,6 @@ def _runs(cfg: DemoConfig):
 def _evals(run_dir: Path) -> list[dict]:
     with open(run_dir / "evals.csv") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
-def plot(results: dict[str, list[dict]], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, evals in results.items():
-        steps = [e["step"] for e in evals]
-        mean = np.array([e["normalized_mean"] for e in evals])
-        std = np.array([e["normalized_std"] for e in evals])
-        ax.plot(steps, mean, marker="o", label=name)
-        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
-    ax.set_xlabel("updates")
-    ax.set_ylabel("D4RL normalized score (target env)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def run(out: Path = Path("runs/demo"), cfg: DemoConfig = DemoConfig(), console=None) -> dict:
@@ -120,6 +97,6 @@ def run(out: Path = Path("runs/demo"), cfg: DemoConfig = DemoConfig(), console=N
         )
     console.print(table)
     path = out / "learning_curves.png"
-    plot(results, path, f"{cfg.env}: 10% target + {cfg.source} source (short budget)")
+    report.plot(results, path, f"{cfg.env}: 10% target + {cfg.source} source (short budget)")
     console.print(f"learning curves: {path}")
     return results

@@ -16,6 +16,7 @@ Run directory:
     columns-NAME.npz         per-transition columns a phase added (columns.json: their means)
     checkpoints/NAME.ckpt    latest state of each phase (atomic msgpack, no pickle)
     tb/NAME/                 TensorBoard events of phase NAME (eval/* under main)
+    result.json              written when the run finishes: steps, wall time, last evaluation
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ def _parse_value(text: str, hint, key: str):
         (hint,) = [a for a in args if a is not type(None)]
         return _parse_value(text, hint, key)
     if origin is tuple:
-        return tuple(_parse_value(t, args[0], key) for t in text.split(",") if t.strip())
+        return tuple(_parse_value(t, args[0], key) for t in text.strip("[]()").split(",") if t.strip())
     if hint is bool:
         if text.lower() in ("true", "1", "yes", "false", "0", "no"):
             return text.lower() in ("true", "1", "yes")
@@ -411,6 +412,9 @@ def train(
     if env is not None:  # None: a problem without a simulator (no evaluation), e.g. a toy MDP
         envs.parse_variant(env)
     resuming = _prepare_dir(out, _record(algo, config, train_cfg, seed, env, data, data_info), resume)
+    (out / "result.json").unlink(missing_ok=True)  # a resumed run may be extended
+    t0, wall_before = time.perf_counter(), _stored_wall_time(out) if resuming else 0.0
+    wall = lambda: wall_before + time.perf_counter() - t0
     spec = make_spec(data)
     device_data = _device_data(data)
     main = api.Phase("main", train_cfg.steps, algo.init, algo.update, train_cfg.batch_size, target_ratio=train_cfg.target_ratio)
@@ -430,7 +434,7 @@ def train(
                 step, finished = meta["step"], meta.get("finished", False)
             tb = SummaryWriter(str(out / "tb" / phase.name), purge_step=step if resuming else None)
             try:
-                state = _run_phase(phase, state, step, key, device_data, phase_spec, algo, env, train_cfg, seed, out, ckpt, resuming, bar, tb)
+                state = _run_phase(phase, state, step, key, device_data, phase_spec, algo, env, train_cfg, seed, out, ckpt, resuming, bar, tb, wall)
             finally:
                 tb.close()
             if phase.finish is not None:
@@ -444,16 +448,25 @@ def train(
                     buf = io.BytesIO()
                     np.savez(buf, **columns)
                     checkpoint.atomic_write_bytes(path, buf.getvalue())
-                    checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, finished=True)
+                    checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, finished=True, wall_s=wall())
                 column_stats.update(_column_summary(phase.name, columns, data.domain))
                 checkpoint.atomic_write_json(out / "columns.json", column_stats)
                 bar.log(f"{phase.name}: columns {json.dumps(column_stats[phase.name])}")
                 device_data = {**device_data, **jax.device_put(columns)}
             pretrained[phase.name] = state
+    evals = list(csv.DictReader((out / "evals.csv").open())) if (out / "evals.csv").exists() else []
+    last = {k: float(v) for k, v in evals[-1].items()} if evals else None
+    checkpoint.atomic_write_json(out / "result.json", {"steps": train_cfg.steps, "wall_s": wall(), "last_eval": last})
     return state
 
 
-def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig, seed, out, ckpt, resuming, bar, tb):
+def _stored_wall_time(out: Path) -> float:
+    """Seconds the run had spent up to its latest checkpoint (the time since then was lost)."""
+    metas = [checkpoint.load_meta(p) for p in (out / "checkpoints").glob("*.ckpt")]
+    return max((m.get("wall_s", 0.0) for m in metas), default=0.0)
+
+
+def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig, seed, out, ckpt, resuming, bar, tb, wall):
     is_main = phase.name == "main"
     run_chunk = chunk_fn(phase.update, sampler(phase, spec))
     metrics_log = CsvLog(out / ("metrics.csv" if is_main else f"metrics-{phase.name}.csv"), step if resuming else None)
@@ -492,7 +505,7 @@ def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig,
             info = f"score {summary['normalized_mean']:.1f} " + info
         bar.advance(step, info)
         if step // cfg.checkpoint_every > start // cfg.checkpoint_every or step == phase.steps:
-            checkpoint.save(ckpt, state, phase=phase.name, step=step)
+            checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=wall())
     return state
 
 

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import serialization
 
 from bosa import algos, checkpoint, cli, train
 from bosa.algos import api
@@ -67,7 +68,10 @@ def test_resume_after_kill_gives_bit_identical_parameters(tmp_path, data_file):
     for proc in (run(0, "--resume", killed), run(0, data_file, straight, *SPOT_SETS)):
         assert proc.returncode == 0, proc.stderr.decode()[-2000:]
     for name in ("behavior.ckpt", "main.ckpt"):  # every parameter and optimizer moment, bit for bit
-        assert (killed / "checkpoints" / name).read_bytes() == (straight / "checkpoints" / name).read_bytes()
+        a, b = (serialization.msgpack_restore((d / "checkpoints" / name).read_bytes()) for d in (killed, straight))
+        assert serialization.msgpack_serialize(a["state"]) == serialization.msgpack_serialize(b["state"])
+        meta_a, meta_b = json.loads(a["meta"]), json.loads(b["meta"])
+        assert meta_a.pop("wall_s") > 0 and meta_b.pop("wall_s") > 0 and meta_a == meta_b
     assert checkpoint.load_meta(killed / "checkpoints" / "main.ckpt")["step"] == 300
     assert _rows(killed / "metrics.csv") == _rows(straight / "metrics.csv")
     assert _rows(killed / "evals.csv") == _rows(straight / "evals.csv")

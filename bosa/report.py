@@ -1,0 +1,162 @@
+"""`bosa report RUNS_DIR`: every run under a folder, grouped over seeds, as tables and a plot.
+
+A group is a run folder's path with its seed removed (``NAME/seed3`` and ``NAME-seed3`` both
+belong to ``NAME``), so `bosa sweep` output and `bosa train`'s default folders both group.
+Scores are D4RL-normalized in the target env: the last evaluation of each seed and the mean of
+each seed's final `last` evaluations, then mean ± std over seeds (population std).
+Writes report.md, report.tex and report.png into the folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bosa.errors import UserError
+
+_SEED = re.compile(r"(?:^|/|-)seed(\d+)$")
+
+
+@dataclass
+class RunResult:
+    group: str
+    seed: int
+    algo: str
+    planned: int
+    evals: list[dict]
+    finished: bool
+    wall_s: float | None
+    last_metrics: dict
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+
+
+def collect(root: str | Path) -> list[RunResult]:
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such folder")
+    results = []
+    for cfg in sorted(root.rglob("config.json")):
+        run_dir = cfg.parent
+        record = json.loads(cfg.read_text())
+        rel = run_dir.relative_to(root).as_posix() if run_dir != root else run_dir.name
+        group = _SEED.sub("", rel) or root.name
+        result = json.loads((run_dir / "result.json").read_text()) if (run_dir / "result.json").exists() else None
+        metrics = _rows(run_dir / "metrics.csv")
+        results.append(
+            RunResult(
+                group, record["seed"], record["algo"], record["train"]["steps"], _rows(run_dir / "evals.csv"),
+                result is not None, result["wall_s"] if result else None, metrics[-1] if metrics else {},
+            )  # fmt: skip
+        )
+    if not results:
+        raise UserError(f"{root}: no runs (no config.json below it)")
+    return results
+
+
+def _mean_std(values) -> str:
+    values = np.asarray([v for v in values if v is not None and np.isfinite(v)], np.float64)
+    if len(values) == 0:
+        return "-"
+    return f"{values.mean():.1f} ± {values.std():.1f}"
+
+
+def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
+    """One row per group (in order of appearance), every value a display string."""
+    groups: dict[str, list[RunResult]] = {}
+    for r in results:
+        groups.setdefault(r.group, []).append(r)
+    rows = []
+    for name, runs in groups.items():
+        scored = [r for r in runs if r.evals]
+        steps = sorted({int(r.evals[-1]["step"]) for r in scored})
+        pass_rate = lambda k: _mean_std([100 * r.last_metrics[k] for r in runs if k in r.last_metrics])
+        walls = [r.wall_s / 60 for r in runs if r.wall_s is not None]
+        rows.append({
+            "run": name,
+            "algo": ", ".join(sorted({r.algo for r in runs})),
+            "seeds": f"{sum(r.finished for r in runs)}/{len(runs)} done",
+            "steps": "/".join(str(s) for s in steps) + f" of {max(r.planned for r in runs)}" if steps else "-",
+            "last eval": _mean_std([r.evals[-1]["normalized_mean"] for r in scored]),
+            f"last-{last} mean": _mean_std([np.mean([e["normalized_mean"] for e in r.evals[-last:]]) for r in scored]),
+            "filter pass % src / tgt": f"{pass_rate('pass_source')} / {pass_rate('pass_target')}" if any("pass_source" in r.last_metrics for r in runs) else "-",
+            "min / run": f"{np.mean(walls):.1f}" if walls else "-",
+        })  # fmt: skip
+    return rows
+
+
+def curves(results: list[RunResult]) -> dict[str, list[dict]]:
+    """Per group: normalized score mean and std over seeds at the steps every seed has reached."""
+    out = {}
+    for r in results:
+        if r.evals:
+            out.setdefault(r.group, []).append({int(e["step"]): e["normalized_mean"] for e in r.evals})
+    curves = {}
+    for name, per_seed in out.items():
+        steps = sorted(set.intersection(*(set(s) for s in per_seed)))
+        values = np.array([[s[t] for t in steps] for s in per_seed])
+        if steps:
+            curves[name] = [{"step": t, "normalized_mean": m, "normalized_std": sd} for t, m, sd in zip(steps, values.mean(0), values.std(0))]
+    return curves
+
+
+def plot(results: dict[str, list[dict]], path: Path, title: str) -> None:
+    """Learning curves: normalized score against updates, a band of ± one std."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, evals in results.items():
+        steps = [e["step"] for e in evals]
+        mean = np.array([e["normalized_mean"] for e in evals])
+        std = np.array([e["normalized_std"] for e in evals])
+        ax.plot(steps, mean, marker="o", markersize=3, label=name)
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+    ax.set_xlabel("updates")
+    ax.set_ylabel("D4RL normalized score (target env)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def markdown(rows: list[dict]) -> str:
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def latex(rows: list[dict]) -> str:
+    cols = list(rows[0])
+    esc = lambda s: s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("%", "\\%").replace("&", "\\&").replace("±", "$\\pm$")
+    lines = ["\\begin{tabular}{l" + "r" * (len(cols) - 1) + "}", "\\toprule", " & ".join(esc(c) for c in cols) + " \\\\", "\\midrule"]
+    lines += [" & ".join(esc(r[c]) for c in cols) + " \\\\" for r in rows]
+    return "\n".join([*lines, "\\bottomrule", "\\end{tabular}"]) + "\n"
+
+
+def write(root: str | Path, last: int = 3) -> tuple[list[dict], Path]:
+    """Summarize every run under `root`; write report.md, report.tex, report.png there."""
+    from bosa import checkpoint
+
+    root = Path(root)
+    results = collect(root)
+    rows = summarize(results, last)
+    checkpoint.atomic_write_bytes(root / "report.md", markdown(rows).encode())
+    checkpoint.atomic_write_bytes(root / "report.tex", latex(rows).encode())
+    plot(curves(results), root / "report.png", f"{root.name}: mean ± std over seeds")
+    return rows, root

@@ -1,0 +1,88 @@
+"""`bosa sweep` trains a spec's runs once each (resuming, extending), `bosa report` aggregates them."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bosa import report, sweep
+from bosa.data import save
+from bosa.errors import UserError
+from hopper_controller import rollouts
+
+SETS = '["hidden=16,16", "batch_size=32", "chunk=50", "checkpoint_every=100", "eval_every=100", "eval_episodes=2"]'
+
+
+@pytest.fixture(scope="module")
+def data_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "hopper.npz"
+    save(rollouts(1000, seed=0), path)
+    return path
+
+
+def _spec(tmp_path, data_file, steps):
+    path = tmp_path / "tiny.toml"
+    path.write_text(f"""
+out = "{tmp_path / 'out'}"
+seeds = [0, 1]
+[defaults]
+steps = {steps}
+set = {SETS}
+[runs.td3bc]
+algo = "td3bc"
+target = "{data_file}"
+[runs.bc-half]
+algo = "bc"
+target = "{data_file}"
+target_fraction = 0.5
+seeds = [3]
+""")
+    return path
+
+
+def _final_scores(run_dir):
+    rows = list(csv.DictReader(open(run_dir / "evals.csv")))
+    return float(rows[-1]["step"]), float(rows[-1]["normalized_mean"])
+
+
+def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
+    lines = []
+    out = sweep.run(_spec(tmp_path, data_file, 200), workers=2, log=lines.append)
+    _, runs = sweep.load(_spec(tmp_path, data_file, 200))
+    assert [(r.name, r.seed) for r in runs] == [("td3bc", 0), ("td3bc", 1), ("bc-half", 3)]
+    assert all(r.status() == "done" for r in runs)
+    assert {_final_scores(r.out)[0] for r in runs} == {200.0}
+
+    lines.clear()
+    sweep.run(_spec(tmp_path, data_file, 200), log=lines.append)  # nothing left to do
+    assert "0 to train" in lines[0] and not any(line.startswith("start") for line in lines)
+
+    sweep.run(_spec(tmp_path, data_file, 300), only=("td3bc",), log=lines.append)  # extends, resuming
+    _, runs = sweep.load(_spec(tmp_path, data_file, 300))
+    assert [r.status() for r in runs] == ["done", "done", "partial"]
+    assert _final_scores(runs[0].out)[0] == 300.0
+
+    rows, root = report.write(out)
+    by_name = {r["run"]: r for r in rows}
+    assert set(by_name) == {"td3bc", "bc-half"} and by_name["td3bc"]["seeds"] == "2/2 done"
+    finals = [_final_scores(r.out)[1] for r in runs[:2]]
+    assert by_name["td3bc"]["last eval"] == f"{np.mean(finals):.1f} ± {np.std(finals):.1f}"
+    assert by_name["td3bc"]["steps"] == "300 of 300" and by_name["bc-half"]["steps"] == "200 of 200"
+    for name in ("report.md", "report.tex", "report.png"):
+        assert (root / name).stat().st_size > 0
+
+
+def test_bad_specs_fail_with_one_line(tmp_path, data_file):
+    spec = _spec(tmp_path, data_file, 100)
+    spec.write_text(spec.read_text().replace('algo = "bc"', 'algo = "bc"\nlearning_rate = 3'))
+    with pytest.raises(UserError, match="unknown key.*learning_rate"):
+        sweep.load(spec)
+    (tmp_path / "empty.toml").write_text('out = "x"\n')
+    with pytest.raises(UserError, match="no \\[runs.NAME\\]"):
+        sweep.load(tmp_path / "empty.toml")
+    proc = subprocess.run([sys.executable, "-m", "bosa.cli", "sweep", str(spec)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "learning_rate" in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(UserError, match="unknown backend"):
+        sweep.run(_spec(tmp_path, data_file, 100), backend="slurm")
