@@ -238,8 +238,11 @@ def eval_cmd(
 @app.command("sweep")
 def sweep_cmd(
     spec: Path = typer.Argument(..., help="a sweep spec (TOML), e.g. sweeps/validate-spot.toml"),
-    backend: str = typer.Option("local", help="where runs execute: local"),
-    workers: int = typer.Option(1, help="runs trained at once, each in its own process"),
+    backend: str = typer.Option("local", help="where runs execute: local (this machine) or ray"),
+    workers: int = typer.Option(1, help="local: runs trained at once, each in its own process"),
+    address: str = typer.Option(None, help="ray: the cluster to join (default $RAY_ADDRESS, else a local Ray)"),
+    cpus: float = typer.Option(1.0, help="ray: CPUs reserved per run"),
+    gpus: float = typer.Option(0.0, help="ray: GPUs reserved per run (a fraction shares one GPU)"),
     only: list[str] = typer.Option([], help="train only these runs of the spec (repeatable)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="list the runs and their status, train nothing"),
 ):
@@ -251,7 +254,7 @@ def sweep_cmd(
         for r in runs:
             console.print(f"{r.status():8} {r.out}: bosa train {' '.join(r.command())}")
         return
-    out = sweep.run(spec, backend, workers, tuple(only), log=console.print)
+    out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus)
     _print_report(*report.write(out))
 
 

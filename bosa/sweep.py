@@ -22,7 +22,12 @@ A spec names runs; each run is trained once per seed into OUT/NAME/seedS::
 Keys of a run (and of `defaults`): the `bosa train` options algo, target, target_fraction,
 sources, env, steps, set, seeds. Rerunning a sweep skips finished runs (their result.json) and
 resumes interrupted ones from their checkpoints, so a sweep survives a kill or a session's end.
-The local backend runs `workers` runs at once, each in its own process.
+
+Backends: "local" runs `workers` runs at once, each in its own process; "ray" submits one Ray
+task per run (each running the same `bosa train` process on whichever node Ray picks, with
+`cpus`/`gpus` reserved per run) to the cluster at `address` (or $RAY_ADDRESS), or to a local
+Ray instance started for the sweep. On a cluster, the output folder must be on a filesystem
+every node sees and bosa must be installed on every node.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from pathlib import Path
 from bosa.errors import UserError
 
 RUN_KEYS = {"algo", "target", "target_fraction", "sources", "env", "steps", "set", "seeds"}
-BACKENDS = ("local",)
+BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -121,26 +126,14 @@ def _log_path(run: Run) -> Path:
 
 
 def _start(run: Run, env: dict) -> subprocess.Popen:
+    """`bosa train` for `run` as a child process of this Python, output appended to its log."""
     _log_path(run).parent.mkdir(parents=True, exist_ok=True)
     log = _log_path(run).open("a")
     cmd = [sys.executable, "-m", "bosa.cli", "train", *run.command()]
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
 
 
-def run(spec_path: str | Path, backend: str = "local", workers: int = 1, only: tuple[str, ...] = (), log=print) -> Path:
-    """Train every unfinished run of the spec; return the sweep's output folder."""
-    if backend not in BACKENDS:
-        raise UserError(f"unknown backend '{backend}'; available: {', '.join(BACKENDS)}")
-    if workers < 1:
-        raise UserError(f"--workers must be >= 1, got {workers}")
-    out, runs = load(spec_path)
-    if only:
-        missing = set(only) - {r.name for r in runs}
-        if missing:
-            raise UserError(f"--only: no run named {', '.join(sorted(missing))} in {spec_path}")
-        runs = [r for r in runs if r.name in only]
-    todo = [r for r in runs if r.status() != "done"]
-    log(f"sweep {spec_path}: {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to train, {workers} at a time -> {out}")
+def _run_local(todo: list[Run], workers: int, log) -> list[Run]:
     env = dict(os.environ)
     if workers > 1:  # processes sharing one accelerator must not each grab most of its memory
         env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
@@ -155,12 +148,77 @@ def run(spec_path: str | Path, backend: str = "local", workers: int = 1, only: t
             if proc.poll() is None:
                 continue
             del active[r]
-            took = f"{time.perf_counter() - t0:.0f} s"
-            if proc.returncode == 0 and r.status() == "done":
-                log(f"done  {r.name} seed {r.seed} in {took}")
-            else:
+            if not _finished(r, proc.returncode, time.perf_counter() - t0, log):
                 failed.append(r)
-                log(f"FAILED {r.name} seed {r.seed} (exit {proc.returncode}) after {took}; see {_log_path(r)}")
+    return failed
+
+
+def _finished(r: Run, returncode: int, seconds: float, log) -> bool:
+    if returncode == 0 and r.status() == "done":
+        log(f"done  {r.name} seed {r.seed} in {seconds:.0f} s")
+        return True
+    log(f"FAILED {r.name} seed {r.seed} (exit {returncode}) after {seconds:.0f} s; see {_log_path(r)}")
+    return False
+
+
+def _train_in_ray_task(run: Run, share_gpu: bool) -> tuple[int, float]:
+    """The body of a Ray task: one `bosa train` process on the task's node."""
+    env = dict(os.environ)
+    if share_gpu:
+        env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    t0 = time.perf_counter()
+    return _start(run, env).wait(), time.perf_counter() - t0
+
+
+def _run_ray(todo: list[Run], address: str | None, cpus: float, gpus: float, log) -> list[Run]:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--backend ray needs Ray: pip install 'bosa[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address or os.environ.get("RAY_ADDRESS"), include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=cpus, num_gpus=gpus)(_train_in_ray_task)
+        refs = {}
+        for r in todo:
+            log(f"submit {r.name} seed {r.seed} ({r.status()}); log: {_log_path(r)}")
+            refs[task.remote(r, 0 < gpus < 1)] = r
+        failed = []
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            r = refs.pop(done[0])
+            returncode, seconds = ray.get(done[0])
+            if not _finished(r, returncode, seconds, log):
+                failed.append(r)
+        return failed
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run(
+    spec_path: str | Path, backend: str = "local", workers: int = 1, only: tuple[str, ...] = (), log=print,
+    address: str | None = None, cpus: float = 1.0, gpus: float = 0.0,
+) -> Path:  # fmt: skip
+    """Train every unfinished run of the spec; return the sweep's output folder."""
+    if backend not in BACKENDS:
+        raise UserError(f"unknown backend '{backend}'; available: {', '.join(BACKENDS)}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    out, runs = load(spec_path)
+    if only:
+        missing = set(only) - {r.name for r in runs}
+        if missing:
+            raise UserError(f"--only: no run named {', '.join(sorted(missing))} in {spec_path}")
+        runs = [r for r in runs if r.name in only]
+    todo = [r for r in runs if r.status() != "done"]
+    where = f"{workers} at a time" if backend == "local" else f"on Ray, {cpus:g} CPU / {gpus:g} GPU per run"
+    log(f"sweep {spec_path}: {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to train, {where} -> {out}")
+    if backend == "local":
+        failed = _run_local(todo, workers, log)
+    else:
+        failed = _run_ray(todo, address, cpus, gpus, log)
     if failed:
         raise UserError(f"{len(failed)} of {len(todo)} runs failed: {', '.join(f'{r.name}/seed{r.seed}' for r in failed)}")
     return out

@@ -86,3 +86,21 @@ def test_bad_specs_fail_with_one_line(tmp_path, data_file):
     assert proc.returncode == 2 and "learning_rate" in proc.stderr and "Traceback" not in proc.stderr
     with pytest.raises(UserError, match="unknown backend"):
         sweep.run(_spec(tmp_path, data_file, 100), backend="slurm")
+
+
+def _metrics(run_dir):
+    return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in csv.DictReader(open(run_dir / "metrics.csv"))]
+
+
+def test_ray_backend_runs_the_same_training_on_a_real_ray_instance(tmp_path, data_file):
+    (tmp_path / "ray").mkdir()
+    (tmp_path / "local").mkdir()
+    lines = []
+    # Ray runs its workers at nice 15 (to keep its own daemons responsive): one tiny run only.
+    sweep.run(_spec(tmp_path / "ray", data_file, 100), backend="ray", only=("bc-half",), log=lines.append)
+    assert any("on Ray, 1 CPU / 0 GPU per run" in line for line in lines)
+    _, runs = sweep.load(_spec(tmp_path / "ray", data_file, 100))
+    assert [r.status() for r in runs] == ["new", "new", "done"]
+    sweep.run(_spec(tmp_path / "local", data_file, 100), only=("bc-half",), log=lines.append)
+    _, local = sweep.load(_spec(tmp_path / "local", data_file, 100))
+    assert _metrics(runs[2].out) == _metrics(local[2].out)  # the same seeded run, wherever it ran
