@@ -107,20 +107,21 @@ class Ensemble:
         return nets.apply_ensemble(self.net, params, self.inputs(obs, act))
 
     def uncertainty(self, obs, act):
-        """MOPO's u(s, a) = max over the elites of ‖σ_i(s, a)‖ (over the r and Δs outputs)."""
-        _, logvar = self.predict(obs, act)
+        """MOPO's u(s, a) = max over every member of ‖σ_i(s, a)‖ (over the r and Δs outputs; MOPO's
+        FakeEnv takes it over all networks, not only the elites)."""
+        _, logvar = self.predict(obs, act, elites_only=False)
         return jnp.linalg.norm(jnp.exp(0.5 * logvar), axis=-1).max(0)
 
     def step(self, obs, act, key, termination: Callable):
         """One model step from each row, as MOPO's FakeEnv: a sample from a random elite.
 
-        Returns (next_obs, reward, done, u) with u = max_i ‖σ_i‖ over the elites.
+        Returns (next_obs, reward, done, u) with u = max_i ‖σ_i‖ over every member.
         """
-        mean, logvar = self.predict(obs, act)
+        mean, logvar = self.predict(obs, act, elites_only=False)
         std = jnp.exp(0.5 * logvar)
         k_member, k_noise = jax.random.split(key)
         rows = jnp.arange(obs.shape[0])
-        pick = jax.random.randint(k_member, rows.shape, 0, mean.shape[0])
+        pick = self.elites[jax.random.randint(k_member, rows.shape, 0, self.elites.shape[0])]
         sample = mean[pick, rows] + std[pick, rows] * jax.random.normal(k_noise, mean.shape[1:])
         nxt = obs + sample[:, 1:]
         return nxt, sample[:, 0], termination(obs, act, nxt), jnp.linalg.norm(std, axis=-1).max(0)
@@ -239,7 +240,7 @@ def phase(
         use = jnp.where(hold.any(), hold, in_rows)[:, None]  # no held-out rows (tiny data): all rows
         val = (mse * use).sum(0) / jnp.maximum(use.sum(), 1)
         best = jnp.argsort(val)[:elites].astype(jnp.int32)
-        u = sigma[:n, best].max(-1)
+        u = sigma[:n].max(-1)  # MOPO's u(s, a), as `Ensemble.uncertainty`
         return state.replace(model=model.replace(elites=best)), {"dynamics_uncertainty": u}
 
     return Phase(name, steps, init, update, batch_size, rows, members, finish=finish)

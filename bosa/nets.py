@@ -139,24 +139,28 @@ class Density:
     net: CVAE = struct.field(pytree_node=False)
     kl_weight: float = struct.field(pytree_node=False, default=0.5)
 
-    def loss(self, x, y, key):
-        """Per-row negative ELBO as SPOT/BCQ train it: mean squared reconstruction + kl_weight * KL."""
+    def _reconstruct(self, x, y, key):
+        """(normalized y, its one-sample reconstruction, the latent posterior's mean and std)."""
         x, y = self.x_norm(x), self.y_norm(y)
         mean, std = self.net.apply(self.params, x, y, method=CVAE.encode)
         z = mean + std * jax.random.normal(key, mean.shape)
-        recon = self.net.apply(self.params, x, z, method=CVAE.decode)
+        return y, self.net.apply(self.params, x, z, method=CVAE.decode), mean, std
+
+    def loss(self, x, y, key):
+        """Per-row negative ELBO as SPOT/BCQ train it: mean squared reconstruction + kl_weight * KL
+        (both averaged over their dims)."""
+        y, recon, mean, std = self._reconstruct(x, y, key)
         kl = -0.5 * (1 + 2 * jnp.log(std) - mean**2 - std**2)
         return ((recon - y) ** 2).mean(-1) + self.kl_weight * kl.mean(-1)
 
     def elbo(self, x, y, key):
-        """One-sample ELBO ≤ log p(y | x) for a Gaussian decoder of variance kl_weight / 2.
-
-        At that variance the exact ELBO, -Σ(y - ŷ)²/(2σ²) - KL - d/2·log(2πσ²), is an affine map
-        of SPOT's `loss` (per-dim MSE + kl_weight · per-dim KL): the same cost, but in
-        log-density units, where thresholds such as BOSA's exp(ε_th) ∈ {0.01, 0.1, 0.08, 0.2} live.
-        """
-        d, var = self.net.y_dim, self.kl_weight / 2
-        return -d / (2 * var) * self.loss(x, y, key) - 0.5 * d * (math.log(var) + _LOG_2PI)
+        """One-sample ELBO ≤ log p(y | x): log N(y; ŷ, kl_weight/4) - KL, with SPOT's decoder std
+        sqrt(kl_weight / 4) (the one `log_prob` uses). With the latent of 2·dim(y), this is an
+        affine map of `loss` (the same cost, in log-density units, where thresholds such as BOSA's
+        exp(ε_th) ∈ {0.01, 0.1, 0.08, 0.2} live)."""
+        y, recon, mean, std = self._reconstruct(x, y, key)
+        kl = -0.5 * (1 + 2 * jnp.log(std) - mean**2 - std**2)
+        return _normal_log_prob(y, recon, math.sqrt(self.kl_weight / 4)).sum(-1) - kl.sum(-1)
 
     def log_prob(self, x, y, key, samples: int = 10, decoder_std: float | None = None):
         """Importance-sampled log p(y | x) with `samples` latents per row, decoded in one pass.

@@ -74,6 +74,9 @@ def test_iql_return_range_splits_trajectories_at_terminals_and_breaks():
     }  # fmt: skip
     # trajectories: rows 0-1 (terminal), rows 2-3 (break), rows 4-5 (end): returns 3, 7, 11
     assert float(iql.trajectory_return_range({k: jnp.asarray(v) for k, v in data.items()})) == 8.0
+    # rows 4-5 from the source domain: only the target trajectories (3, 7) set the range
+    with_domain = {**data, "domain": np.array([0, 0, 0, 0, 1, 1], np.int32)}
+    assert float(iql.trajectory_return_range({k: jnp.asarray(v) for k, v in with_domain.items()})) == 4.0
 
 
 def test_cql_lagrange_lowers_alpha_prime_when_the_gap_is_below_the_threshold(hopper_data):

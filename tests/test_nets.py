@@ -66,6 +66,21 @@ def test_cvae_log_likelihood_ranks_in_distribution_above_far_samples():
     assert float(near.mean()) > float(far.mean()) + 5
 
 
+def test_elbo_is_an_affine_map_of_the_training_loss_and_a_lower_bound():
+    x, y = _toy()
+    norm_x = nets.Normalizer.of(x.mean(0), x.std(0))
+    density = nets.make_density(jax.random.PRNGKey(0), norm_x, nets.Normalizer.identity(2), hidden=64)
+    density = _fit(density, jnp.asarray(x), jnp.asarray(y), steps=500)
+    xt, yt = map(jnp.asarray, _toy(500, seed=1))
+    key = jax.random.PRNGKey(3)
+    d, var = 2, density.kl_weight / 4  # the decoder variance log_prob also uses
+    elbo, loss = density.elbo(xt, yt, key), density.loss(xt, yt, key)
+    np.testing.assert_allclose(elbo, -d / (2 * var) * loss - d / 2 * np.log(2 * np.pi * var), rtol=1e-4, atol=1e-3)
+    elbos = jax.vmap(lambda k: density.elbo(xt, yt, k))(jax.random.split(key, 50)).mean(0)
+    iwae = density.log_prob(xt, yt, key, samples=200)
+    assert float(elbos.mean()) < float(iwae.mean())  # E[ELBO] ≤ the importance-sampled bound
+
+
 def test_ensemble_density_is_one_vmapped_model():
     x, y = _toy(64)
     norm_x = nets.Normalizer.of(x.mean(0), x.std(0))

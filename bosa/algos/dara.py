@@ -166,7 +166,11 @@ def wrap(base: Algorithm) -> Algorithm:
 
     def pretrain(config):
         check(config)
-        phases = tuple(dataclasses.replace(p, update=with_rewards(p.update, config)) for p in base.pretrain(config))
+        def augmented(p):  # the base's own phases (e.g. MOPO's dynamics) see the modified rewards, finish included
+            finish = None if p.finish is None else (lambda s, d, k, f=p.finish: f(s, augment(d, config), k))
+            return dataclasses.replace(p, update=with_rewards(p.update, config), finish=finish)
+
+        phases = tuple(augmented(p) for p in base.pretrain(config))
         return (classifier_phase(config), *phases)
 
     def init(key, spec, config):

@@ -33,6 +33,7 @@ from flax.training.train_state import TrainState
 from bosa import nets
 from bosa.algos import common
 from bosa.algos.api import Phase, Spec
+from bosa.data.dataset import TARGET
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the official learner's bounds
 
@@ -53,7 +54,7 @@ class Config:
     expectile: float = 0.7
     temperature: float = 3.0  # β
     max_weight: float = 100.0  # clip of exp(β·advantage)
-    lr_decay_steps: int = 1_000_000  # cosine decay horizon of the actor lr (set it to --steps)
+    lr_decay_steps: int = 1_000_000  # cosine decay horizon of the actor lr: keep it equal to --steps
     normalize_rewards: bool = True
 
 
@@ -87,8 +88,10 @@ class RewardScale:
 
 
 def trajectory_return_range(data) -> jax.Array:
-    """max - min return over the trajectories of `data` (a trajectory ends at a terminal or
-    where the next row does not start at this row's next state), as the official code splits them."""
+    """max - min return over the target-domain trajectories of `data` (a trajectory ends at a
+    terminal or where the next row does not start at this row's next state, as the official code
+    splits them). Source rows are left out: resampled augmentation sources have no trajectories,
+    and another domain's returns would rescale the target's rewards."""
     obs, nxt, rewards = data["observations"], data["next_observations"], data["rewards"]
     breaks = jnp.linalg.norm(obs[1:] - nxt[:-1], axis=-1) > 1e-6
     ends = jnp.concatenate([(data["terminals"][:-1] > 0) | breaks, jnp.ones(1, bool)])
@@ -96,6 +99,10 @@ def trajectory_return_range(data) -> jax.Array:
     n = rewards.shape[0]
     returns = jax.ops.segment_sum(rewards, episode, num_segments=n)
     used = jnp.arange(n) <= episode[-1]
+    if "domain" in data:
+        is_target = (data["domain"] == TARGET).astype(jnp.int32)
+        all_target = jax.ops.segment_min(is_target, episode, num_segments=n) > 0
+        used &= jnp.where(is_target.any(), all_target, True)  # no target rows: every trajectory
     return jnp.where(used, returns, -jnp.inf).max() - jnp.where(used, returns, jnp.inf).min()
 
 

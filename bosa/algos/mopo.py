@@ -45,6 +45,7 @@ TASKS = {
     ("hopper", "medium"): (5, 5.0), ("hopper", "medium-replay"): (5, 1.0), ("hopper", "medium-expert"): (5, 1.0),
     ("walker2d", "medium"): (5, 5.0), ("walker2d", "medium-replay"): (1, 1.0), ("walker2d", "medium-expert"): (1, 2.0),
     ("halfcheetah", "medium"): (1, 1.0), ("halfcheetah", "medium-replay"): (5, 1.0), ("halfcheetah", "medium-expert"): (5, 5.0),
+    ("hopper", "random"): (5, 1.0), ("walker2d", "random"): (1, 1.0), ("halfcheetah", "random"): (5, 0.5),
 }  # fmt: skip
 
 
