@@ -140,17 +140,17 @@ class Density:
     kl_weight: float = struct.field(pytree_node=False, default=0.5)
 
     def _reconstruct(self, x, y, key):
-        """(normalized y, its one-sample reconstruction, the latent posterior's mean and std)."""
+        """(normalized y, its one-sample reconstruction, KL(q(z|x,y) || N(0, I)) per latent dim)."""
         x, y = self.x_norm(x), self.y_norm(y)
         mean, std = self.net.apply(self.params, x, y, method=CVAE.encode)
         z = mean + std * jax.random.normal(key, mean.shape)
-        return y, self.net.apply(self.params, x, z, method=CVAE.decode), mean, std
+        kl = -0.5 * (1 + 2 * jnp.log(std) - mean**2 - std**2)
+        return y, self.net.apply(self.params, x, z, method=CVAE.decode), kl
 
     def loss(self, x, y, key):
         """Per-row negative ELBO as SPOT/BCQ train it: mean squared reconstruction + kl_weight * KL
         (both averaged over their dims)."""
-        y, recon, mean, std = self._reconstruct(x, y, key)
-        kl = -0.5 * (1 + 2 * jnp.log(std) - mean**2 - std**2)
+        y, recon, kl = self._reconstruct(x, y, key)
         return ((recon - y) ** 2).mean(-1) + self.kl_weight * kl.mean(-1)
 
     def elbo(self, x, y, key):
@@ -158,8 +158,7 @@ class Density:
         sqrt(kl_weight / 4) (the one `log_prob` uses). With the latent of 2·dim(y), this is an
         affine map of `loss` (the same cost, in log-density units, where thresholds such as BOSA's
         exp(ε_th) ∈ {0.01, 0.1, 0.08, 0.2} live)."""
-        y, recon, mean, std = self._reconstruct(x, y, key)
-        kl = -0.5 * (1 + 2 * jnp.log(std) - mean**2 - std**2)
+        y, recon, kl = self._reconstruct(x, y, key)
         return _normal_log_prob(y, recon, math.sqrt(self.kl_weight / 4)).sum(-1) - kl.sum(-1)
 
     def log_prob(self, x, y, key, samples: int = 10, decoder_std: float | None = None):

@@ -101,13 +101,13 @@ def curves(results: list[RunResult]) -> dict[str, list[dict]]:
     for r in results:
         if r.evals:
             out.setdefault(r.group, []).append({int(e["step"]): e["normalized_mean"] for e in r.evals})
-    curves = {}
+    result = {}
     for name, per_seed in out.items():
         steps = sorted(set.intersection(*(set(s) for s in per_seed)))
         values = np.array([[s[t] for t in steps] for s in per_seed])
         if steps:
-            curves[name] = [{"step": t, "normalized_mean": m, "normalized_std": sd} for t, m, sd in zip(steps, values.mean(0), values.std(0))]
-    return curves
+            result[name] = [{"step": t, "normalized_mean": m, "normalized_std": sd} for t, m, sd in zip(steps, values.mean(0), values.std(0))]
+    return result
 
 
 def plot(results: dict[str, list[dict]], path: Path, title: str) -> None:
