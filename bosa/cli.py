@@ -204,6 +204,7 @@ def train_cmd(
     env: str = typer.Option(None, help="evaluation env variant (default: the target dataset's metadata)"),
     set_: list[str] = typer.Option([], "--set", help="override a config field: key=value (repeatable)"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    reuse: bool = typer.Option(True, help="copy pre-training phases an earlier run finished on the same data, seed, settings and code (bit-identical) instead of recomputing them"),
     no_policy_reg: bool = typer.Option(False, "--no-policy-reg", help="BOSA ablation: no supported policy constraint"),
     no_filter: bool = typer.Option(False, "--no-filter", help="BOSA ablation: TD on every D_mix row"),
     no_conservation: bool = typer.Option(False, "--no-conservation", help="BOSA ablation: no w_cons·E_source[Q] term"),
@@ -215,7 +216,7 @@ def train_cmd(
     sets = [*set_, f"steps={steps}"] if steps is not None else list(set_)
     ablations = {"policy_reg=false": no_policy_reg, "filter=false": no_filter, "conservation=false": no_conservation, "value_on_target=true": value_on_target}  # fmt: skip
     sets += [flag for flag, on in ablations.items() if on]
-    run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress)
+    run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse)
     console.print(f"run directory: {run_dir}")
 
 

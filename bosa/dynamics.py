@@ -243,4 +243,5 @@ def phase(
         u = sigma[:n].max(-1)  # MOPO's u(s, a), as `Ensemble.uncertainty`
         return state.replace(model=model.replace(elites=best)), {"dynamics_uncertainty": u}
 
-    return Phase(name, steps, init, update, batch_size, rows, members, finish=finish)
+    settings = f"ensemble elites={elites} hidden={tuple(hidden)} lr={lr} holdout={holdout}/{max_holdout} logvar_weight={logvar_weight} chunk={chunk}"
+    return Phase(name, steps, init, update, batch_size, rows, members, finish=finish, identity=settings)

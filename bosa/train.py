@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import bosa
-from bosa import checkpoint, envs, evaluate
+from bosa import checkpoint, envs, evaluate, reuse
 from bosa.algos import api
 from bosa.data.dataset import FIELDS, SOURCE, TARGET, Dataset, concat
 from bosa.errors import UserError
@@ -402,8 +402,12 @@ def train(
     resume: bool = False,
     progress: bool = False,
     data_info: dict | None = None,
+    reuse_phases: bool = True,
 ):
-    """Run every phase of `algo` on `data` (target rows first, see `mix`); return the final state."""
+    """Run every phase of `algo` on `data` (target rows first, see `mix`); return the final state.
+
+    With `reuse_phases`, a pre-training phase another run already finished on the same rows, seed,
+    settings and code is copied, not recomputed (`bosa.reuse`; bit-identical)."""
     out = Path(out)
     config = config or algo.Config()
     train_cfg = train_cfg or TrainConfig()
@@ -411,7 +415,8 @@ def train(
         data = mix(data)
     if env is not None:  # None: a problem without a simulator (no evaluation), e.g. a toy MDP
         envs.parse_variant(env)
-    resuming = _prepare_dir(out, _record(algo, config, train_cfg, seed, env, data, data_info), resume)
+    record = _record(algo, config, train_cfg, seed, env, data, data_info)
+    resuming = _prepare_dir(out, record, resume)
     (out / "result.json").unlink(missing_ok=True)  # a resumed run may be extended
     t0, wall_before = time.perf_counter(), _stored_wall_time(out) if resuming else 0.0
     wall = lambda: wall_before + time.perf_counter() - t0
@@ -421,20 +426,30 @@ def train(
     phases = algo.phases(config, main)
     from tensorboardX import SummaryWriter
 
-    pretrained, column_stats = {}, {}
+    pretrained, column_stats, reused = {}, {}, []
+    reuse_key = reuse.first_key(record["data"]["sha256"], seed) if reuse_phases else None
     with Progress(progress) as bar:
         for index, phase in enumerate(phases):
             key = jax.random.fold_in(jax.random.PRNGKey(seed), index)
+            reuse_key = reuse.next_key(reuse_key, index, phase) if phase.name != "main" else None
             phase_spec = dataclasses.replace(spec, pretrained=dict(pretrained))
             state = init_state(phase.init, jax.random.fold_in(key, 0), phase_spec, config)
             ckpt = out / "checkpoints" / f"{phase.name}.ckpt"
-            step, finished = 0, False
+            step, finished, same_code = 0, False, True
             if resuming and ckpt.exists():
                 state, meta = checkpoint.load(ckpt, state)
                 step, finished = meta["step"], meta.get("finished", False)
-            tb = SummaryWriter(str(out / "tb" / phase.name), purge_step=step if resuming else None)
+                same_code = meta.get("reuse_key") == reuse_key  # only what this code computed is published
+            if step < phase.steps and reuse_key is not None and reuse.fetch(reuse_key, out):
+                state, meta = checkpoint.load(ckpt, state)
+                step, finished = meta["step"], meta.get("finished", False)
+                checkpoint.save(ckpt, state, **{**meta, "wall_s": wall(), "reused": True})
+                reused.append(phase.name)
+                bar.log(f"{phase.name}: reused a finished phase of an earlier run ({reuse.root()})")
+            continuing = resuming or phase.name in reused
+            tb = SummaryWriter(str(out / "tb" / phase.name), purge_step=step if continuing else None)
             try:
-                state = _run_phase(phase, state, step, key, device_data, phase_spec, algo, env, train_cfg, seed, out, ckpt, resuming, bar, tb, wall)
+                state = _run_phase(phase, state, step, key, device_data, phase_spec, algo, env, train_cfg, seed, out, ckpt, continuing, bar, tb, wall, reuse_key)
             finally:
                 tb.close()
             if phase.finish is not None:
@@ -448,15 +463,17 @@ def train(
                     buf = io.BytesIO()
                     np.savez(buf, **columns)
                     checkpoint.atomic_write_bytes(path, buf.getvalue())
-                    checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, finished=True, wall_s=wall())
+                    checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, finished=True, wall_s=wall(), reuse_key=reuse_key)
                 column_stats.update(_column_summary(phase.name, columns, data.domain))
                 checkpoint.atomic_write_json(out / "columns.json", column_stats)
                 bar.log(f"{phase.name}: columns {json.dumps(column_stats[phase.name])}")
                 device_data = {**device_data, **jax.device_put(columns)}
+            if reuse_key is not None and same_code and phase.name not in reused:
+                reuse.publish(reuse_key, out, phase.name)
             pretrained[phase.name] = state
     evals = list(csv.DictReader((out / "evals.csv").open())) if (out / "evals.csv").exists() else []
     last = {k: float(v) for k, v in evals[-1].items()} if evals else None
-    checkpoint.atomic_write_json(out / "result.json", {"steps": train_cfg.steps, "wall_s": wall(), "last_eval": last})
+    checkpoint.atomic_write_json(out / "result.json", {"steps": train_cfg.steps, "wall_s": wall(), "reused_phases": reused, "last_eval": last})
     return state
 
 
@@ -466,7 +483,7 @@ def _stored_wall_time(out: Path) -> float:
     return max((m.get("wall_s", 0.0) for m in metas), default=0.0)
 
 
-def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig, seed, out, ckpt, resuming, bar, tb, wall):
+def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig, seed, out, ckpt, resuming, bar, tb, wall, reuse_key=None):
     is_main = phase.name == "main"
     run_chunk = chunk_fn(phase.update, sampler(phase, spec))
     metrics_log = CsvLog(out / ("metrics.csv" if is_main else f"metrics-{phase.name}.csv"), step if resuming else None)
@@ -505,7 +522,7 @@ def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig,
             info = f"score {summary['normalized_mean']:.1f} " + info
         bar.advance(step, info)
         if step // cfg.checkpoint_every > start // cfg.checkpoint_every or step == phase.steps:
-            checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=wall())
+            checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=wall(), reuse_key=reuse_key)
     return state
 
 
@@ -523,6 +540,7 @@ def run_cli(
     env: str | None = None,
     sets: Sequence[str] = (),
     progress: bool = True,
+    reuse_phases: bool = True,
 ):
     """`bosa train`: resolve the datasets and configs, then `train`. `--out DIR --resume` alone
     continues the run stored in DIR."""
@@ -552,7 +570,7 @@ def run_cli(
     name = Path(target).stem if Path(target).suffix else target
     out = out or Path("runs") / f"{algo}-{name}{'-x' + '-'.join(Path(s).stem for s in sources) if sources else ''}-seed{seed}"
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}
-    train(algorithm, data, env, out, config, train_cfg, seed, resume, progress, info)
+    train(algorithm, data, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases)
     return out
 
 

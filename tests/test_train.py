@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from bosa import algos, checkpoint, cli, train
+from bosa import algos, checkpoint, cli, reuse, train
 from bosa.algos import api
 from bosa.data import save
 from hopper_controller import rollouts
@@ -48,9 +48,9 @@ def save_or_die(path, state, **meta):  # SIGKILL just before checkpoint write nu
     real_save(path, state, **meta)
 checkpoint.save = save_or_die
 if sys.argv[2] == "--resume":  # `bosa train --out DIR --resume` alone
-    run_cli(None, None, out=Path(sys.argv[3]), resume=True, progress=False)
+    run_cli(None, None, out=Path(sys.argv[3]), resume=True, progress=False, reuse_phases=False)
 else:
-    run_cli("spot", sys.argv[2], out=Path(sys.argv[3]), sets=sys.argv[4:], progress=False)
+    run_cli("spot", sys.argv[2], out=Path(sys.argv[3]), sets=sys.argv[4:], progress=False, reuse_phases=False)
 """
 
 
@@ -151,3 +151,37 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     summary, record = train.evaluate_run(tmp_path / "r", episodes=1)
     assert summary["step"] == 20 and record["algo"] == "td3bc"
     assert os.path.exists(tmp_path / "r" / "tb" / "main")
+
+
+def _state_bytes(run_dir, phase):
+    raw = serialization.msgpack_restore((run_dir / "checkpoints" / f"{phase}.ckpt").read_bytes())
+    return serialization.msgpack_serialize(raw["state"])
+
+
+def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file, monkeypatch):
+    """SPOT publishes its behavior CVAE; BOSA on the same rows and seed copies it and ends exactly
+    where a BOSA run that recomputes everything ends. Other code reuses nothing."""
+    tiny = ["hidden=16,16", "vae_hidden=16", "vae_steps=100", "vae_batch_size=32", "batch_size=32", "steps=100", "chunk=50", "eval_every=1000", "eval_episodes=1"]  # fmt: skip
+    bosa_sets = [*tiny, "transition_steps=50", "ensemble=2", "filter_chunk=256"]
+    run = lambda algo, name, sets, **kw: train.run_cli(algo, str(data_file), out=tmp_path / name, sets=sets, progress=False, **kw)
+    result = lambda name: json.loads((tmp_path / name / "result.json").read_text())
+    run("spot", "spot", tiny)
+    run("bosa", "bosa", bosa_sets)
+    run("bosa", "fresh", bosa_sets, reuse_phases=False)
+    assert result("spot")["reused_phases"] == [] and result("fresh")["reused_phases"] == []
+    assert result("bosa")["reused_phases"] == ["behavior"]
+    assert _state_bytes(tmp_path / "bosa", "behavior") == _state_bytes(tmp_path / "spot", "behavior")
+    for phase in ("behavior", "transition", "main"):
+        assert _state_bytes(tmp_path / "bosa", phase) == _state_bytes(tmp_path / "fresh", phase)
+    assert _rows(tmp_path / "bosa" / "metrics-behavior.csv") == _rows(tmp_path / "spot" / "metrics-behavior.csv")
+
+    run("bosa", "fixed-lambda", [*bosa_sets, "lam_lr=0"])  # another main phase: both pre-trainings copied
+    assert result("fixed-lambda")["reused_phases"] == ["behavior", "transition"]
+    with np.load(tmp_path / "fixed-lambda" / "columns-transition.npz") as a, np.load(tmp_path / "fresh" / "columns-transition.npz") as b:
+        np.testing.assert_array_equal(a["transition_logp"], b["transition_logp"])
+    run("bosa", "other-filter", [*bosa_sets, "filter_samples=3"])  # the transition phase's finish differs
+    assert result("other-filter")["reused_phases"] == ["behavior"]
+
+    monkeypatch.setattr(reuse, "_code_hash", lambda: "changed code")
+    run("spot", "spot-new-code", tiny)
+    assert result("spot-new-code")["reused_phases"] == []

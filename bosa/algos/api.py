@@ -57,6 +57,9 @@ class Phase:
     [members, batch_size, ...]). `target_ratio` fixes the fraction of each batch drawn from
     target rows (None: uniform over `rows`). `finish(state, data, key) -> (state, columns)`
     runs once when the phase ends; `columns` maps names to arrays with one row per transition.
+    `identity` names what the phase computes beyond its data, seed and the fields above (e.g. a
+    model's settings): equal identities give equal results, so a finished phase may be reused
+    by another run (`bosa.reuse`). None: never reused.
     """
 
     name: str
@@ -68,6 +71,7 @@ class Phase:
     members: int | None = None
     target_ratio: float | None = None
     finish: Callable[..., tuple[Any, dict]] | None = None
+    identity: str | None = None
 
 
 def no_pretrain(config) -> tuple[Phase, ...]:

@@ -92,17 +92,24 @@ def transition_logp(models: nets.Density, members: int, data: dict, key, samples
     return jax.lax.map(one_chunk, (obs, act, nxt, keys)).reshape(-1)[:n]
 
 
+@dataclass(frozen=True)
+class TransitionFilter:
+    """The transition phase's finish: adds the column `transition_logp` to every row."""
+
+    members: int
+    samples: int
+    chunk: int
+
+    def __call__(self, state: common.FitState, data, key):
+        return state, {"transition_logp": transition_logp(state.model, self.members, data, key, self.samples, self.chunk)}
+
+
 def pretrain(config: Config):
     cvae = dict(hidden=config.vae_hidden, lr=config.vae_lr, batch_size=config.vae_batch_size, kl_weight=config.kl_weight)
     behavior = common.cvae_phase("behavior", config.vae_steps, x=("observations",), y="actions", **cvae)
-
-    def finish(state: common.FitState, data, key):
-        logp = transition_logp(state.model, config.ensemble, data, key, config.filter_samples, config.filter_chunk)
-        return state, {"transition_logp": logp}
-
     transition = common.cvae_phase(
         "transition", config.transition_steps, x=("observations", "actions"), y="next_observations",
-        rows="target", members=config.ensemble, finish=finish, **cvae,
+        rows="target", members=config.ensemble, finish=TransitionFilter(config.ensemble, config.filter_samples, config.filter_chunk), **cvae,
     )  # fmt: skip
     return (behavior, transition)
 

@@ -9,7 +9,7 @@ supplies its actor loss (and, if it changes value learning, its critic loss).
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, is_dataclass
 from typing import Any, Callable
 
 import jax
@@ -202,7 +202,9 @@ def cvae_phase(
     """A phase fitting a CVAE p(batch[y] | batch[x...]) (SPEC §5: Adam 1e-3, batch 256, ELBO).
 
     With `members`, an ensemble, each member on its own batch. Its final `FitState.model` is
-    the fitted `nets.Density`.
+    the fitted `nets.Density`. The phase is reusable across runs (`Phase.identity`) when
+    `finish` is None or a dataclass, whose fields then say all it does.
     """
     fit = CVAEFit(tuple(x), y, members, hidden, lr, kl_weight)
-    return Phase(name, steps, fit.init, fit.update, batch_size, rows, members, finish=finish)
+    identity = f"{fit!r} finish={finish!r}" if finish is None or is_dataclass(finish) else None
+    return Phase(name, steps, fit.init, fit.update, batch_size, rows, members, finish=finish, identity=identity)

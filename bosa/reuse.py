@@ -1,0 +1,95 @@
+"""Reuse of finished pre-training phases across runs.
+
+A pre-training phase's result is a deterministic function of the training rows, the seed, the
+phase's position and settings (`Phase.identity`), the phases before it, and the code. Runs of a
+sweep often share all of these: SPOT and BOSA on the same D_mix and seed fit the same behavior
+CVAE; BOSA and its ablations fit the same 5-member transition ensemble (hours on a CPU). When a
+phase's key matches one a finished run published, the engine copies that run's checkpoint, added
+columns and metrics instead of recomputing them: the result is bit-identical, only wall time
+differs (the run's `result.json` lists the reused phases).
+
+The key hashes the bosa source code, the JAX version and backend, so any code change or another
+device starts afresh. Entries live in `$BOSA_DATA/pretrained/KEY/` (or `$BOSA_REUSE_DIR`); deleting
+them is always safe.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import jax
+
+import bosa
+from bosa.algos.api import Phase
+from bosa.zoo.sac import data_root
+
+
+def root() -> Path:
+    """$BOSA_REUSE_DIR, default $BOSA_DATA/pretrained."""
+    return Path(os.environ.get("BOSA_REUSE_DIR", data_root() / "pretrained")).expanduser()
+
+
+@functools.cache
+def _code_hash() -> str:
+    h = hashlib.sha256()
+    package = Path(bosa.__file__).parent
+    for path in sorted(package.rglob("*.py")):
+        h.update(str(path.relative_to(package)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def first_key(data_sha256: str, seed: int) -> str:
+    """The chain's start: what every phase of a run depends on."""
+    parts = (_code_hash(), jax.__version__, jax.default_backend(), data_sha256, str(seed))
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
+def next_key(previous: str | None, index: int, phase: Phase) -> str | None:
+    """The key of phase `index` given its predecessor's; None once a phase is not reusable."""
+    if previous is None or phase.identity is None:
+        return None
+    parts = (previous, str(index), phase.name, str(phase.steps), str(phase.batch_size), phase.rows, str(phase.members), str(phase.target_ratio), phase.identity)
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
+def _files(out: Path, name: str) -> list[Path]:
+    """A phase's outputs inside a run directory, relative to it."""
+    candidates = [Path("checkpoints") / f"{name}.ckpt", Path(f"columns-{name}.npz"), Path(f"metrics-{name}.csv")]
+    return [p for p in candidates if (out / p).exists()]
+
+
+def fetch(key: str, out: Path) -> bool:
+    """Copy a published phase into run directory `out`; False if there is none."""
+    entry = root() / key[:32]
+    if not (entry / "info.json").exists():
+        return False
+    for rel in json.loads((entry / "info.json").read_text())["files"]:
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(entry / rel, out / rel)
+    return True
+
+
+def publish(key: str, out: Path, name: str) -> None:
+    """Offer run `out`'s finished phase `name` to later runs (first publisher wins)."""
+    entry = root() / key[:32]
+    if entry.exists():
+        return
+    root().mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=root(), prefix=".tmp-"))
+    files = [str(p) for p in _files(out, name)]
+    for rel in files:
+        (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(out / rel, tmp / rel)
+    info = {"key": key, "phase": name, "from_run": str(out.resolve()), "files": files}
+    (tmp / "info.json").write_text(json.dumps(info, indent=2) + "\n")
+    try:
+        os.rename(tmp, entry)  # atomic; fails if another run published first
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
