@@ -566,7 +566,11 @@ def run_cli(
     if target_fraction < 1:
         tgt = tgt.subset(target_fraction, seed=0)
     data = mix(tgt, [load_source(s, tgt, seed) for s in sources])
-    config, train_cfg = resolve(algorithm, sets, env, tgt.metadata.get("quality"), base)
+    quality = tgt.metadata.get("quality")
+    config, train_cfg = resolve(algorithm, sets, env, quality, base)
+    task = envs.parse_variant(env)[0]
+    if base is None and algorithm.task_defaults is not api.no_task_defaults and not algorithm.task_defaults(task, quality):
+        print(f"note: {algo} has no per-task settings for {task}/{quality or 'unknown quality'}; its Config defaults apply (--set overrides them)", file=sys.stderr)
     name = Path(target).stem if Path(target).suffix else target
     out = out or Path("runs") / f"{algo}-{name}{'-x' + '-'.join(Path(s).stem for s in sources) if sources else ''}-seed{seed}"
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}

@@ -153,12 +153,20 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     assert os.path.exists(tmp_path / "r" / "tb" / "main")
 
 
+def test_a_task_without_per_task_settings_says_so(tmp_path, capsys):
+    data = rollouts(200)
+    save(data.replace(metadata={"env": "hopper"}), tmp_path / "no-quality.npz")
+    sets = ["hidden=8", "vae_hidden=8", "vae_steps=0", "steps=0", "eval_every=1000"]
+    train.run_cli("spot", str(tmp_path / "no-quality.npz"), out=tmp_path / "run", sets=sets, progress=False)
+    assert "note: spot has no per-task settings for hopper/unknown quality" in capsys.readouterr().err
+
+
 def _state_bytes(run_dir, phase):
     raw = serialization.msgpack_restore((run_dir / "checkpoints" / f"{phase}.ckpt").read_bytes())
     return serialization.msgpack_serialize(raw["state"])
 
 
-def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file, monkeypatch):
+def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file, monkeypatch, capsys):
     """SPOT publishes its behavior CVAE; BOSA on the same rows and seed copies it and ends exactly
     where a BOSA run that recomputes everything ends. Other code reuses nothing."""
     tiny = ["hidden=16,16", "vae_hidden=16", "vae_steps=100", "vae_batch_size=32", "batch_size=32", "steps=100", "chunk=50", "eval_every=1000", "eval_episodes=1"]  # fmt: skip
@@ -166,6 +174,7 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
     run = lambda algo, name, sets, **kw: train.run_cli(algo, str(data_file), out=tmp_path / name, sets=sets, progress=False, **kw)
     result = lambda name: json.loads((tmp_path / name / "result.json").read_text())
     run("spot", "spot", tiny)
+    assert "note:" not in capsys.readouterr().err  # hopper/medium: λ from SPOT's table
     run("bosa", "bosa", bosa_sets)
     run("bosa", "fresh", bosa_sets, reuse_phases=False)
     assert result("spot")["reused_phases"] == [] and result("fresh")["reused_phases"] == []
