@@ -45,9 +45,9 @@ def _code_hash() -> str:
     return h.hexdigest()
 
 
-def first_key(data_sha256: str, seed: int) -> str:
-    """The chain's start: what every phase of a run depends on."""
-    parts = (_code_hash(), jax.__version__, jax.default_backend(), data_sha256, str(seed))
+def first_key(data_sha256: str, seed: int, chunk: int) -> str:
+    """The chain's start: what every phase of a run depends on (`chunk` sets the random keys)."""
+    parts = (_code_hash(), jax.__version__, jax.default_backend(), data_sha256, str(seed), str(chunk))
     return hashlib.sha256("|".join(parts).encode()).hexdigest()
 
 

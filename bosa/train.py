@@ -427,7 +427,7 @@ def train(
     from tensorboardX import SummaryWriter
 
     pretrained, column_stats, reused = {}, {}, []
-    reuse_key = reuse.first_key(record["data"]["sha256"], seed) if reuse_phases else None
+    reuse_key = reuse.first_key(record["data"]["sha256"], seed, train_cfg.chunk) if reuse_phases else None
     with Progress(progress) as bar:
         for index, phase in enumerate(phases):
             key = jax.random.fold_in(jax.random.PRNGKey(seed), index)

@@ -190,6 +190,8 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
         np.testing.assert_array_equal(a["transition_logp"], b["transition_logp"])
     run("bosa", "other-filter", [*bosa_sets, "filter_samples=3"])  # the transition phase's finish differs
     assert result("other-filter")["reused_phases"] == ["behavior"]
+    run("spot", "other-chunk", [*tiny, "chunk=25"])  # other random keys
+    assert result("other-chunk")["reused_phases"] == []
 
     monkeypatch.setattr(reuse, "_code_hash", lambda: "changed code")
     run("spot", "spot-new-code", tiny)
