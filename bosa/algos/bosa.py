@@ -25,6 +25,14 @@ exp(ε'_th) = 0.2 (the strictest; on hopper-mass, looser ones keep ~90% of the s
 ensemble 5, w_cons = 0.1 (from the paper's {0, 0.1, 0.01}). The filter's log-likelihood is in
 normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
 
+Units, for comparing with SPOT: with β = kl_weight = 0.5 and a latent of 2·d (d = dim a),
+elbo = -4d · loss + 0.12d, where `loss` (MSE + β·KL, per-dim means) is SPOT's penalty. So a fixed
+λ here weighs the constraint 4d times (12× on hopper) as much as SPOT's λ does, and the threshold
+log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. In the short demo the dual step
+drives λ from 0.1 to ~0.01 within a few hundred actor steps and E[log π̂_β] settles at ε_th, while
+SPOT with λ = 0.1 sits at loss ≈ 0.07: the constraint at exp(ε_th) = 0.1 is looser than SPOT's
+penalty. `lam_lr=0` keeps λ at λ_policy (the validation sweep runs both).
+
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
 (no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter).
