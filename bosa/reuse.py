@@ -26,6 +26,7 @@ from pathlib import Path
 import jax
 
 import bosa
+from bosa import checkpoint
 from bosa.algos.api import Phase
 from bosa.zoo.sac import data_root
 
@@ -70,9 +71,8 @@ def fetch(key: str, out: Path) -> bool:
     entry = root() / key[:32]
     if not (entry / "info.json").exists():
         return False
-    for rel in json.loads((entry / "info.json").read_text())["files"]:
-        (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(entry / rel, out / rel)
+    for rel in json.loads((entry / "info.json").read_text())["files"]:  # checkpoint first
+        checkpoint.atomic_write_bytes(out / rel, (entry / rel).read_bytes())
     return True
 
 
