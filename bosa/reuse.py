@@ -66,14 +66,18 @@ def _files(out: Path, name: str) -> list[Path]:
     return [p for p in candidates if (out / p).exists()]
 
 
-def fetch(key: str, out: Path) -> bool:
-    """Copy a published phase into run directory `out`; False if there is none."""
+def fetch(key: str, out: Path, name: str) -> Path | None:
+    """Copy a published phase's columns and metrics into run directory `out` and return its
+    checkpoint, for the engine to load and save there with the run's own metadata; None if the
+    phase was never published."""
     entry = root() / key[:32]
     if not (entry / "info.json").exists():
-        return False
-    for rel in json.loads((entry / "info.json").read_text())["files"]:  # checkpoint first
-        checkpoint.atomic_write_bytes(out / rel, (entry / rel).read_bytes())
-    return True
+        return None
+    ckpt = Path("checkpoints") / f"{name}.ckpt"
+    for rel in json.loads((entry / "info.json").read_text())["files"]:
+        if Path(rel) != ckpt:
+            checkpoint.atomic_write_bytes(out / rel, (entry / rel).read_bytes())
+    return entry / ckpt
 
 
 def publish(key: str, out: Path, name: str) -> None:

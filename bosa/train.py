@@ -440,8 +440,11 @@ def train(
                 state, meta = checkpoint.load(ckpt, state)
                 step, finished = meta["step"], meta.get("finished", False)
                 same_code = meta.get("reuse_key") == reuse_key  # only what this code computed is published
-            if step < phase.steps and reuse_key is not None and reuse.fetch(reuse_key, out):
-                state, meta = checkpoint.load(ckpt, state)
+                if meta.get("reused"):
+                    reused.append(phase.name)
+            published = reuse.fetch(reuse_key, out, phase.name) if step < phase.steps and reuse_key is not None else None
+            if published is not None:
+                state, meta = checkpoint.load(published, state)
                 step, finished = meta["step"], meta.get("finished", False)
                 checkpoint.save(ckpt, state, **{**meta, "wall_s": wall(), "reused": True})
                 reused.append(phase.name)

@@ -188,6 +188,8 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
     assert result("fixed-lambda")["reused_phases"] == ["behavior", "transition"]
     with np.load(tmp_path / "fixed-lambda" / "columns-transition.npz") as a, np.load(tmp_path / "fresh" / "columns-transition.npz") as b:
         np.testing.assert_array_equal(a["transition_logp"], b["transition_logp"])
+    run("bosa", "fixed-lambda", [*bosa_sets, "lam_lr=0", "steps=150"], resume=True)  # extended: still reports the copies
+    assert result("fixed-lambda")["reused_phases"] == ["behavior", "transition"]
     run("bosa", "other-filter", [*bosa_sets, "filter_samples=3"])  # the transition phase's finish differs
     assert result("other-filter")["reused_phases"] == ["behavior"]
     run("spot", "other-chunk", [*tiny, "chunk=25"])  # other random keys
