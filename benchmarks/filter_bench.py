@@ -1,10 +1,11 @@
 """BOSA's one-time filter: min over a 5-CVAE ensemble of log T̂(s'|s,a) for every transition.
 
-    python benchmarks/filter_bench.py [--rows 1000000] [--samples 10] [--chunk 4096]
+    python benchmarks/filter_bench.py [--rows 1000000] [--samples 10] [--chunk 32 4096 ...]
 
 Times the `finish` of BOSA's transition phase (the function a run calls once, after the
 ensemble is fitted) on synthetic hopper-shaped rows at paper sizes (750-750 CVAEs, L = 10
-importance samples); the cost does not depend on the values. Compilation is excluded
+importance samples); the cost does not depend on the values. Several --chunk values are timed
+one after another in the same process (default: the run's own, `bosa.auto_filter_chunk()`). Compilation is excluded
 (ahead-of-time compile, then one timed call). FLOPs: the matmuls of one chunk, from its jaxpr,
 times the number of chunks; the 1024² matmul peak is measured right before the timed call.
 """
@@ -42,7 +43,7 @@ def run(rows: int, samples: int, chunk: int) -> dict:
     seconds = time.perf_counter() - t
     flops = flops_chunk * math.ceil(rows / chunk)
     return {
-        "device": str(jax.devices()[0]), "rows": rows, "ensemble": config.ensemble, "samples": samples,
+        "device": str(jax.devices()[0]), "rows": rows, "chunk": chunk, "ensemble": config.ensemble, "samples": samples,
         "seconds": seconds, "rows_per_s": rows / seconds, "compile_s": compile_s,
         "matmul_tflop": flops / 1e12, "gflop_per_s": flops / seconds / 1e9,
         "peak_1024_gflop_per_s": peak / 1e9, "fraction_of_peak_1024": flops / seconds / peak,
@@ -54,6 +55,7 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", type=int, default=1_000_000)
     p.add_argument("--samples", type=int, default=10)
-    p.add_argument("--chunk", type=int, default=4096)
+    p.add_argument("--chunk", type=int, nargs="+", default=[0], help="rows per step (0: the default)")
     args = p.parse_args()
-    print(json.dumps(run(args.rows, args.samples, args.chunk), indent=2))
+    for chunk in args.chunk:
+        print(json.dumps(run(args.rows, args.samples, chunk or bosa.auto_filter_chunk()), indent=2), flush=True)

@@ -16,4 +16,5 @@ sweep sweeps/validate-baselines.toml --only bc --only td3bc --only iql --only iq
 sweep sweeps/validate-spot.toml
 sweep sweeps/validate-bosa.toml
 sweep sweeps/validate-baselines.toml
+sweep sweeps/ablate-bosa.toml  # BOSA's ablations, last
 echo "=== $(date -Is) all sweeps done"

@@ -5,13 +5,15 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bosa import report, runlock, sweep
+from bosa import algos, report, runlock, sweep, train
 from bosa.data import save
 from bosa.errors import UserError
+from bosa.zoo import collect
 from hopper_controller import rollouts
 
 SETS = '["hidden=16,16", "batch_size=32", "chunk=50", "checkpoint_every=100", "eval_every=100", "eval_episodes=2"]'
@@ -130,3 +132,16 @@ def test_a_run_another_process_trains_is_left_to_it(tmp_path, data_file):
         assert any(line.startswith("skip  td3bc seed 0: being trained by pid") for line in lines)
         assert free.status() == "done" and not (busy.out / "result.json").exists()
     assert busy.status() == "new"  # the lock went with its holder: a rerun of the sweep trains it
+
+
+@pytest.mark.parametrize("spec", sorted(p.name for p in (Path(__file__).parents[1] / "sweeps").glob("*.toml")))
+def test_shipped_specs_name_real_algorithms_datasets_and_settings(spec):
+    """A typo in a shipped spec would surface hours into a validation sweep; here it fails at once."""
+    names = {row["name"] for row in collect.list_names() if row["available"] == "yes"}
+    _, runs = sweep.load(Path(__file__).parents[1] / "sweeps" / spec)
+    assert runs
+    for run in runs:
+        variant, quality = collect.parse_name(run.target)
+        train.resolve(algos.get(run.algo, run.sets), run.sets, run.env or variant, quality)  # raises on a bad --set
+        assert {run.target, *run.sources} <= names, run
+        assert 0 < run.target_fraction <= 1 and run.steps and run.steps >= 200_000, run

@@ -68,7 +68,7 @@ class Config(common.TD3Config):
     conservation_weight: float = 0.1  # w_cons
     ensemble: int = 5
     filter_samples: int = 10  # L importance samples per row for the filter
-    filter_chunk: int = 4096  # rows per step when computing the filter once
+    filter_chunk: int = 0  # rows per step of the one-time filter; 0: `auto_filter_chunk()`
     # ablations
     policy_reg: bool = True
     filter: bool = True
@@ -81,6 +81,14 @@ class Config(common.TD3Config):
     vae_lr: float = 1e-3
     vae_batch_size: int = 256
     kl_weight: float = 0.5
+
+
+def auto_filter_chunk() -> int:
+    """Rows per step of the one-time filter on the default backend. On a CPU a step's decoder
+    activations (rows × members × L × 750 floats) must stay in cache: 32 rows filter 1.4× the rows/s
+    of 4096 on the 2-core development machine (benchmarks/filter_bench.py); an accelerator wants
+    large steps."""
+    return 32 if jax.default_backend() == "cpu" else 4096
 
 
 def transition_logp(models: nets.Density, members: int, data: dict, key, samples: int, chunk: int):
@@ -109,7 +117,8 @@ class TransitionFilter:
     chunk: int
 
     def __call__(self, state: common.FitState, data, key):
-        return state, {"transition_logp": transition_logp(state.model, self.members, data, key, self.samples, self.chunk)}
+        chunk = self.chunk or auto_filter_chunk()
+        return state, {"transition_logp": transition_logp(state.model, self.members, data, key, self.samples, chunk)}
 
 
 def pretrain(config: Config):
