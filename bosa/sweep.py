@@ -20,7 +20,8 @@ A spec names runs; each run is trained once per seed into OUT/NAME/seedS::
     seeds = [0, 1, 2, 3, 4]             # per-run override
 
 Keys of a run (and of `defaults`): the `bosa train` options algo, target, target_fraction,
-sources, env, steps, set, seeds. Rerunning a sweep skips finished runs (their result.json) and
+sources, env, steps, set, seeds. Runs are trained seed by seed (every run's first seed, then every
+run's second, ...), so a sweep stopped part-way still compares all of its runs. Rerunning a sweep skips finished runs (their result.json) and
 resumes interrupted ones from their checkpoints, so a sweep survives a kill or a session's end.
 A run another process is training (`bosa.runlock`) is skipped, so two sweeps of one spec
 split its runs between them (across nodes, where the shared filesystem supports flock).
@@ -101,7 +102,7 @@ def load(path: str | Path) -> tuple[Path, list[Run]]:
         raise UserError(f"sweep spec {path}: unknown top-level key(s) {', '.join(sorted(unknown))}")
     out = Path(spec.get("out", Path("runs") / path.stem))
     defaults = spec.get("defaults", {})
-    runs = []
+    runs = []  # (seed position, file order, run)
     if not spec.get("runs"):
         raise UserError(f"sweep spec {path}: no [runs.NAME] tables")
     for name, table in spec["runs"].items():
@@ -116,15 +117,14 @@ def load(path: str | Path) -> tuple[Path, list[Run]]:
         seeds = merged.get("seeds", spec.get("seeds", [0]))
         if not isinstance(seeds, list) or not all(isinstance(s, int) for s in seeds):
             raise UserError(f"{where}: seeds must be a list of integers")
-        for seed in seeds:
-            runs.append(
-                Run(
-                    name, seed, merged["algo"], merged["target"], out / name / f"seed{seed}",
-                    float(merged.get("target_fraction", 1.0)), tuple(merged.get("sources", ())),
-                    merged.get("env"), merged.get("steps"), tuple(merged["set"]),
-                )  # fmt: skip
-            )
-    return out, runs
+        for i, seed in enumerate(seeds):
+            run = Run(
+                name, seed, merged["algo"], merged["target"], out / name / f"seed{seed}",
+                float(merged.get("target_fraction", 1.0)), tuple(merged.get("sources", ())),
+                merged.get("env"), merged.get("steps"), tuple(merged["set"]),
+            )  # fmt: skip
+            runs.append((i, len(runs), run))
+    return out, [run for *_, run in sorted(runs, key=lambda x: x[:2])]
 
 
 def _log_path(run: Run) -> Path:

@@ -55,7 +55,7 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     lines = []
     out = sweep.run(_spec(tmp_path, data_file, 200), workers=2, log=lines.append)
     _, runs = sweep.load(_spec(tmp_path, data_file, 200))
-    assert [(r.name, r.seed) for r in runs] == [("td3bc", 0), ("td3bc", 1), ("bc-half", 3)]
+    assert [(r.name, r.seed) for r in runs] == [("td3bc", 0), ("bc-half", 3), ("td3bc", 1)]  # seed by seed
     assert all(r.status() == "done" for r in runs)
     assert {_final_scores(r.out)[0] for r in runs} == {200.0}
 
@@ -65,20 +65,20 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
 
     sweep.run(_spec(tmp_path, data_file, 300), only=("td3bc",), log=lines.append)  # extends, resuming
     _, runs = sweep.load(_spec(tmp_path, data_file, 300))
-    assert [r.status() for r in runs] == ["done", "done", "partial"]
+    assert [r.status() for r in runs] == ["done", "partial", "done"]
     assert _final_scores(runs[0].out)[0] == 300.0
 
     rows, root = report.write(out)
     by_name = {r["run"]: r for r in rows}
     assert set(by_name) == {"td3bc", "bc-half"} and by_name["td3bc"]["seeds"] == "2/2 done"
-    finals = [_final_scores(r.out)[1] for r in runs[:2]]
+    finals = [_final_scores(r.out)[1] for r in (runs[0], runs[2])]
     assert by_name["td3bc"]["last eval"] == f"{np.mean(finals):.1f} ± {np.std(finals):.1f}"
     assert by_name["td3bc"]["steps"] == "300 of 300" and by_name["bc-half"]["steps"] == "200 of 200"
     for name in ("report.md", "report.tex", "report.png"):
         assert (root / name).stat().st_size > 0
 
     shared = tmp_path / "other-sweep"  # a second sweep's runs join the report, named by folder
-    shutil.copytree(runs[2].out, shared / "bc-half" / "seed3")
+    shutil.copytree(runs[1].out, shared / "bc-half" / "seed3")
     rows, root = report.write(out, shared)
     joined = {r["run"]: r for r in rows}
     assert root == out and set(joined) == {f"{out.name}/td3bc", f"{out.name}/bc-half", "other-sweep/bc-half"}
@@ -111,16 +111,16 @@ def test_ray_backend_runs_the_same_training_on_a_real_ray_instance(tmp_path, dat
     sweep.run(_spec(tmp_path / "ray", data_file, 100), backend="ray", only=("bc-half",), log=lines.append)
     assert any("on Ray, 1 CPU / 0 GPU per run" in line for line in lines)
     _, runs = sweep.load(_spec(tmp_path / "ray", data_file, 100))
-    assert [r.status() for r in runs] == ["new", "new", "done"]
+    assert [r.status() for r in runs] == ["new", "done", "new"]
     sweep.run(_spec(tmp_path / "local", data_file, 100), only=("bc-half",), log=lines.append)
     _, local = sweep.load(_spec(tmp_path / "local", data_file, 100))
-    assert _metrics(runs[2].out) == _metrics(local[2].out)  # the same seeded run, wherever it ran
+    assert _metrics(runs[1].out) == _metrics(local[1].out)  # the same seeded run, wherever it ran
 
 
 def test_a_run_another_process_trains_is_left_to_it(tmp_path, data_file):
     spec = _spec(tmp_path, data_file, 100)
     _, runs = sweep.load(spec)
-    busy, free = runs[0], runs[1]  # td3bc seeds 0 and 1
+    busy, free = runs[0], runs[2]  # td3bc seeds 0 and 1
     with runlock.hold(busy.out):
         assert busy.status() == "running"
         proc = subprocess.run(  # a second process asked to train the same folder refuses at once
