@@ -5,7 +5,9 @@ belong to ``NAME``), so `bosa sweep` output and `bosa train`'s default folders b
 Given several folders (sweeps that share runs rather than train them twice), each group is
 prefixed with its folder's name and the report is written into the first folder.
 Scores are D4RL-normalized in the target env: the last evaluation of each seed and the mean of
-each seed's final `last` evaluations, then mean ± std over seeds (population std).
+each seed's final `last` evaluations, then mean ± std over seeds (population std). Once a group
+has finished seeds, its scores and curve use those alone (a seed still at 20k updates would
+drag a mean and cut a curve short); until then, the partial seeds at their latest evaluation.
 Writes report.md, report.tex and report.png into the folder.
 """
 
@@ -76,14 +78,24 @@ def _mean_std(values) -> str:
     return f"{values.mean():.1f} ± {values.std():.1f}"
 
 
-def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
-    """One row per group (in order of appearance), every value a display string."""
+def _groups(results: list[RunResult]) -> dict[str, list[RunResult]]:
     groups: dict[str, list[RunResult]] = {}
     for r in results:
         groups.setdefault(r.group, []).append(r)
+    return groups
+
+
+def _scored(runs: list[RunResult]) -> list[RunResult]:
+    """The seeds a group's scores come from: the finished ones if any, else every evaluated one."""
+    evaluated = [r for r in runs if r.evals]
+    return [r for r in evaluated if r.finished] or evaluated
+
+
+def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
+    """One row per group (in order of appearance), every value a display string."""
     rows = []
-    for name, runs in groups.items():
-        scored = [r for r in runs if r.evals]
+    for name, runs in _groups(results).items():
+        scored = _scored(runs)
         steps = sorted({int(r.evals[-1]["step"]) for r in scored})
         pass_rate = lambda k: _mean_std([100 * r.last_metrics[k] for r in runs if k in r.last_metrics])
         walls = [r.wall_s / 60 for r in runs if r.wall_s is not None]
@@ -102,13 +114,13 @@ def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
 
 
 def curves(results: list[RunResult]) -> dict[str, list[dict]]:
-    """Per group: normalized score mean and std over seeds at the steps every seed has reached."""
-    out = {}
-    for r in results:
-        if r.evals:
-            out.setdefault(r.group, []).append({int(e["step"]): e["normalized_mean"] for e in r.evals})
+    """Per group: normalized score mean and std over its scored seeds (`_scored`), at the steps
+    every one of them has reached."""
     result = {}
-    for name, per_seed in out.items():
+    for name, runs in _groups(results).items():
+        per_seed = [{int(e["step"]): e["normalized_mean"] for e in r.evals} for r in _scored(runs)]
+        if not per_seed:
+            continue
         steps = sorted(set.intersection(*(set(s) for s in per_seed)))
         values = np.array([[s[t] for t in steps] for s in per_seed])
         if steps:

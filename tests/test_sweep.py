@@ -145,3 +145,14 @@ def test_shipped_specs_name_real_algorithms_datasets_and_settings(spec):
         train.resolve(algos.get(run.algo, run.sets), run.sets, run.env or variant, quality)  # raises on a bad --set
         assert {run.target, *run.sources} <= names, run
         assert 0 < run.target_fraction <= 1 and run.steps and run.steps >= 200_000, run
+
+
+def test_report_scores_finished_seeds_alone_once_there_are_any():
+    evals = lambda *scores: [{"step": 10.0 * (i + 1), "normalized_mean": s} for i, s in enumerate(scores)]
+    done = report.RunResult("spot", 0, "spot", 30, evals(40.0, 50.0, 60.0), True, 60.0, {})
+    running = report.RunResult("spot", 1, "spot", 30, evals(0.0), False, None, {})
+    row = report.summarize([done, running])[0]
+    assert row["seeds"] == "1/2 done" and row["last eval"] == "60.0 ± 0.0" and row["steps"] == "30 of 30"
+    assert [e["step"] for e in report.curves([done, running])["spot"]] == [10, 20, 30]
+    row = report.summarize([running])[0]  # nothing finished yet: the partial seeds, as they stand
+    assert row["last eval"] == "0.0 ± 0.0" and row["steps"] == "10 of 30"
