@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from bosa import runlock
 from bosa.errors import UserError
 
 app = typer.Typer(
@@ -216,7 +218,8 @@ def train_cmd(
     sets = [*set_, f"steps={steps}"] if steps is not None else list(set_)
     ablations = {"policy_reg=false": no_policy_reg, "filter=false": no_filter, "conservation=false": no_conservation, "value_on_target=true": value_on_target}  # fmt: skip
     sets += [flag for flag, on in ablations.items() if on]
-    run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse)
+    with runlock.hold(out) if out else contextlib.nullcontext():  # before minutes of loading data
+        run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse)
     console.print(f"run directory: {run_dir}")
 
 

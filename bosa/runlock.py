@@ -11,10 +11,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import shutil
 import socket
 from pathlib import Path
 
 from bosa.errors import UserError
+
+_held: set[Path] = set()  # run folders this process holds: `hold` is reentrant
 
 
 def _try_lock(f) -> bool:
@@ -27,7 +30,13 @@ def _try_lock(f) -> bool:
 
 @contextlib.contextmanager
 def hold(out: Path):
-    """Hold `out`'s lock for the body, or fail at once with who holds it."""
+    """Hold `out`'s lock for the body, or fail at once with who holds it. A folder made here that
+    the body leaves empty (it failed on bad input, say) is removed again."""
+    key = out.resolve()
+    if key in _held:
+        yield
+        return
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     with (out / ".lock").open("a+") as f:
         if not _try_lock(f):
@@ -36,7 +45,13 @@ def hold(out: Path):
         f.truncate(0)
         f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
         f.flush()
-        yield
+        _held.add(key)
+        try:
+            yield
+        finally:
+            _held.discard(key)
+            if created and {p.name for p in out.iterdir()} <= {".lock"}:
+                shutil.rmtree(out, ignore_errors=True)
 
 
 def holder(out: Path) -> str | None:

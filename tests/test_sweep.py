@@ -3,6 +3,7 @@
 import csv
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -156,3 +157,16 @@ def test_report_scores_finished_seeds_alone_once_there_are_any():
     assert [e["step"] for e in report.curves([done, running])["spot"]] == [10, 20, 30]
     row = report.summarize([running])[0]  # nothing finished yet: the partial seeds, as they stand
     assert row["last eval"] == "0.0 ± 0.0" and row["steps"] == "10 of 30"
+
+
+def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input(tmp_path):
+    out = tmp_path / "run"
+    train_cmd = [sys.executable, "-m", "bosa.cli", "train", "--algo", "bc", "--target", "no-such-data", "--out", str(out)]
+    with runlock.hold(out), runlock.hold(out):  # reentrant: the CLI and the engine both hold it
+        assert runlock.holder(out) == f"pid {os.getpid()} on {socket.gethostname()}"
+        proc = subprocess.run(train_cmd, capture_output=True, text=True)
+        assert proc.returncode != 0 and "being trained by another process" in proc.stderr  # before the data
+    assert not out.exists()  # made by the lock, left empty: removed
+    proc = subprocess.run(train_cmd, capture_output=True, text=True)
+    assert proc.returncode == 2 and "no-such-data" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
