@@ -1,4 +1,5 @@
-"""One process per run folder: `bosa train` and `bosa zoo train` hold an flock on RUN/.lock.
+"""One process per run folder: `bosa train` (from before it loads data) and `bosa zoo train`
+hold an flock on RUN/.lock.
 
 Two processes writing the same checkpoints and CSV logs would corrupt both runs, which happens
 easily with sweeps: a second `bosa sweep` of the same spec started on the other core or node,
