@@ -218,7 +218,7 @@ def train_cmd(
     sets = [*set_, f"steps={steps}"] if steps is not None else list(set_)
     ablations = {"policy_reg=false": no_policy_reg, "filter=false": no_filter, "conservation=false": no_conservation, "value_on_target=true": value_on_target}  # fmt: skip
     sets += [flag for flag, on in ablations.items() if on]
-    with runlock.hold(out) if out else contextlib.nullcontext():  # before minutes of loading data
+    with runlock.hold(out, reentrant=True) if out else contextlib.nullcontext():  # before minutes of loading data
         run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse)
     console.print(f"run directory: {run_dir}")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from bosa.errors import UserError
 
-_held: set[Path] = set()  # run folders this process holds: `hold` is reentrant
+_held: dict[Path, bool] = {}  # run folders this process holds -> whether the holder lets its body re-enter
 
 
 def _try_lock(f) -> bool:
@@ -30,11 +30,15 @@ def _try_lock(f) -> bool:
 
 
 @contextlib.contextmanager
-def hold(out: Path):
-    """Hold `out`'s lock for the body, or fail at once with who holds it. A folder made here that
+def hold(out: Path, reentrant: bool = False):
+    """Hold `out`'s lock for the body, or fail at once with who holds it. `reentrant`: a `hold`
+    of the same folder inside the body passes (the CLI locks before loading data, the engine
+    again when it starts); otherwise it fails as another process's would. A folder made here that
     the body leaves empty (it failed on bad input, say) is removed again."""
     key = out.resolve()
     if key in _held:
+        if not _held[key]:
+            raise UserError(f"{out} is being trained by another trainer in this process (pid {os.getpid()}); choose another out folder")
         yield
         return
     created = not out.exists()
@@ -46,11 +50,11 @@ def hold(out: Path):
         f.truncate(0)
         f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
         f.flush()
-        _held.add(key)
+        _held[key] = reentrant
         try:
             yield
         finally:
-            _held.discard(key)
+            del _held[key]
             if created and {p.name for p in out.iterdir()} <= {".lock"}:
                 shutil.rmtree(out, ignore_errors=True)
 

@@ -162,7 +162,7 @@ def test_report_scores_finished_seeds_alone_once_there_are_any():
 def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input(tmp_path):
     out = tmp_path / "run"
     train_cmd = [sys.executable, "-m", "bosa.cli", "train", "--algo", "bc", "--target", "no-such-data", "--out", str(out)]
-    with runlock.hold(out), runlock.hold(out):  # reentrant: the CLI and the engine both hold it
+    with runlock.hold(out, reentrant=True), runlock.hold(out):  # the CLI and the engine both hold it
         assert runlock.holder(out) == f"pid {os.getpid()} on {socket.gethostname()}"
         proc = subprocess.run(train_cmd, capture_output=True, text=True)
         assert proc.returncode != 0 and "being trained by another process" in proc.stderr  # before the data

@@ -149,5 +149,5 @@ def test_collection_does_not_depend_on_worker_processes():
 
 
 def test_one_trainer_per_run_folder(tmp_path):
-    with runlock.hold(tmp_path / "run"), pytest.raises(UserError, match="another process"):
+    with runlock.hold(tmp_path / "run"), pytest.raises(UserError, match="is being trained by"):
         sac.train("hopper", 500, TINY, out=tmp_path / "run", progress=False, log=lambda m: None)
