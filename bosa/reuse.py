@@ -8,8 +8,11 @@ phase's key matches one a finished run published, the engine copies that run's c
 columns and metrics instead of recomputing them: the result is bit-identical, only wall time
 differs (the run's `result.json` lists the reused phases).
 
-The key hashes the bosa source code on a phase's compute path (`OUTSIDE_CODE_HASH` lists what is
-not), the JAX version and backend, so a change to that code or another device starts afresh.
+The key hashes the bosa source code on a phase's compute path, the JAX version and backend, so a
+change to that code or another device starts afresh. That path is every module but the drivers
+(`OUTSIDE_CODE_HASH`) and the algorithm modules, plus the algorithm modules that define the
+phase's functions (`phase_modules`): editing IQL leaves BOSA's published ensemble valid, editing
+`bosa.py` invalidates its transition phase but not its behavior CVAE (built in `common.py`).
 Entries live in `$BOSA_DATA/pretrained/KEY/` (or `$BOSA_REUSE_DIR`); deleting them is always safe.
 """
 
@@ -17,11 +20,14 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
+from types import ModuleType
 
 import jax
 
@@ -47,20 +53,60 @@ OUTSIDE_CODE_HASH = (
 )  # fmt: skip
 
 
-def code_hash(package: Path) -> str:
-    """sha256 of the package's source files that a pre-training phase's computation runs."""
+def _is_algorithm_module(rel: str) -> bool:
+    return rel.startswith("algos/") and rel not in ("algos/api.py", "algos/common.py")
+
+
+def code_hash(package: Path, algorithm_modules: tuple[str, ...] = ()) -> str:
+    """sha256 of the package's source files that a pre-training phase's computation runs: all
+    but `OUTSIDE_CODE_HASH` and the algorithm modules not named in `algorithm_modules`."""
     h = hashlib.sha256()
     for path in sorted(package.rglob("*.py")):
         rel = path.relative_to(package).as_posix()
-        if not any(rel == x or (x.endswith("/") and rel.startswith(x)) for x in OUTSIDE_CODE_HASH):
-            h.update(rel.encode())
-            h.update(path.read_bytes())
+        if any(rel == x or (x.endswith("/") and rel.startswith(x)) for x in OUTSIDE_CODE_HASH):
+            continue
+        if _is_algorithm_module(rel) and rel not in algorithm_modules:
+            continue
+        h.update(rel.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()
 
 
+def _modules_of(f) -> set[str]:
+    """Modules defining callable `f` and the callables it carries (a partial's function, a bound
+    method's instance fields)."""
+    if f is None:
+        return set()
+    if isinstance(f, functools.partial):
+        return _modules_of(f.func).union(*(_modules_of(a) for a in (*f.args, *f.keywords.values()) if callable(a)))
+    if inspect.ismethod(f):
+        fields = [v for v in vars(f.__self__).values() if callable(v)] if hasattr(f.__self__, "__dict__") else []
+        return {f.__func__.__module__}.union(*(_modules_of(v) for v in fields))
+    if inspect.isfunction(f):
+        return {f.__module__}
+    fields = [v for v in vars(f).values() if callable(v)] if hasattr(f, "__dict__") else []
+    return {type(f).__module__}.union(*(_modules_of(v) for v in fields))
+
+
+def phase_modules(phase: Phase) -> tuple[str, ...]:
+    """Package-relative paths of the algorithm modules that define `phase`'s functions, with the
+    algorithm modules those reference (`from bosa.algos import mopo`), transitively."""
+    todo = [m for f in (phase.init, phase.update, phase.finish) for m in _modules_of(f)]
+    seen: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name in seen or not (name == "bosa.algos" or name.startswith("bosa.algos.")) or name not in sys.modules:
+            continue
+        seen.add(name)
+        for value in vars(sys.modules[name]).values():
+            todo.append(value.__name__ if isinstance(value, ModuleType) else getattr(value, "__module__", None) or "")
+    rel = lambda name: "algos/__init__.py" if name == "bosa.algos" else name.removeprefix("bosa.").replace(".", "/") + ".py"
+    return tuple(sorted(r for r in map(rel, seen) if _is_algorithm_module(r)))
+
+
 @functools.cache
-def _code_hash() -> str:
-    return code_hash(Path(bosa.__file__).parent)
+def _code_hash(algorithm_modules: tuple[str, ...] = ()) -> str:
+    return code_hash(Path(bosa.__file__).parent, algorithm_modules)
 
 
 def first_key(data_sha256: str, seed: int, chunk: int) -> str:
@@ -73,7 +119,10 @@ def next_key(previous: str | None, index: int, phase: Phase) -> str | None:
     """The key of phase `index` given its predecessor's; None once a phase is not reusable."""
     if previous is None or phase.identity is None:
         return None
-    parts = (previous, str(index), phase.name, str(phase.steps), str(phase.batch_size), phase.rows, str(phase.members), str(phase.target_ratio), phase.identity)
+    parts = (
+        previous, _code_hash(phase_modules(phase)), str(index), phase.name, str(phase.steps),
+        str(phase.batch_size), phase.rows, str(phase.members), str(phase.target_ratio), phase.identity,
+    )  # fmt: skip
     return hashlib.sha256("|".join(parts).encode()).hexdigest()
 
 

@@ -196,7 +196,7 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
     run("spot", "other-chunk", [*tiny, "chunk=25"])  # other random keys
     assert result("other-chunk")["reused_phases"] == []
 
-    monkeypatch.setattr(reuse, "_code_hash", lambda: "changed code")
+    monkeypatch.setattr(reuse, "_code_hash", lambda modules=(): f"changed code {modules}")
     run("spot", "spot-new-code", tiny)
     assert result("spot-new-code")["reused_phases"] == []
 
@@ -204,11 +204,21 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
 def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
     package = tmp_path / "bosa"
     shutil.copytree(Path(reuse.__file__).parent, package, ignore=shutil.ignore_patterns("policies", "__pycache__"))
-    before = reuse.code_hash(package)
-    for rel in ("cli.py", "report.py", "zoo/collect.py"):  # drive or present: published phases stay valid
-        (package / rel).write_text((package / rel).read_text() + "\n# edited\n")
-    assert reuse.code_hash(package) == before
-    (package / "nets.py").write_text((package / "nets.py").read_text() + "\n# edited\n")
-    after_nets = reuse.code_hash(package)
-    (package / "algos" / "new_algo.py").write_text("X = 1\n")  # a new module is hashed by default
-    assert len({before, after_nets, reuse.code_hash(package)}) == 3
+    edit = lambda rel: (package / rel).write_text((package / rel).read_text() + "\n# edited\n")
+    behavior, transition = algos.get("bosa").pretrain(algos.get("bosa").Config())
+    assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/bosa.py",)
+    mabe_prior = algos.get("mabe").pretrain(algos.get("mabe").Config())[1]
+    assert reuse.phase_modules(mabe_prior) == ("algos/mabe.py", "algos/mopo.py")  # mabe imports mopo
+    keys = lambda: (reuse.code_hash(package), reuse.code_hash(package, reuse.phase_modules(transition)))
+    before = keys()
+    for rel in ("cli.py", "report.py", "zoo/collect.py", "algos/iql.py"):  # drivers, other algorithms
+        edit(rel)
+    assert keys() == before
+    edit("algos/bosa.py")  # BOSA's filter changes its transition phase, not the behavior CVAE
+    after_bosa = keys()
+    assert after_bosa[0] == before[0] and after_bosa[1] != before[1]
+    edit("nets.py")  # shared code changes both
+    after_nets = keys()
+    assert after_nets[0] != after_bosa[0] and after_nets[1] != after_bosa[1]
+    (package / "new_module.py").write_text("X = 1\n")  # a new shared module is hashed by default
+    assert keys()[0] != after_nets[0]
