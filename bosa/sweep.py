@@ -20,9 +20,10 @@ A spec names runs; each run is trained once per seed into OUT/NAME/seedS::
     seeds = [0, 1, 2, 3, 4]             # per-run override
 
 Keys of a run (and of `defaults`): the `bosa train` options algo, target, target_fraction,
-sources, env, steps, set, seeds. Runs are trained seed by seed (every run's first seed, then every
-run's second, ...), so a sweep stopped part-way still compares all of its runs. Rerunning a sweep skips finished runs (their result.json) and
-resumes interrupted ones from their checkpoints, so a sweep survives a kill or a session's end.
+sources, env, steps, set, seeds. Runs are trained seed by seed (every run's first seed, then
+every run's second, ...), so a sweep stopped part-way still compares all of its runs. Rerunning
+a sweep skips finished runs (their result.json) and resumes interrupted ones from their
+checkpoints, so a sweep survives a kill or a session's end.
 A run another process is training (`bosa.runlock`) is skipped, so two sweeps of one spec
 split its runs between them (across nodes, where the shared filesystem supports flock).
 

@@ -54,7 +54,7 @@ class Config:
     expectile: float = 0.7
     temperature: float = 3.0  # β
     max_weight: float = 100.0  # clip of exp(β·advantage)
-    lr_decay_steps: int = 1_000_000  # cosine decay horizon of the actor lr: keep it equal to --steps
+    lr_decay_steps: int = 1_000_000  # cosine horizon of the actor lr; the official code keeps 10⁶ for any run length
     normalize_rewards: bool = True
 
 
