@@ -72,26 +72,18 @@ def code_hash(package: Path, algorithm_modules: tuple[str, ...] = ()) -> str:
     return h.hexdigest()
 
 
-def _modules_of(f) -> set[str]:
-    """Modules defining callable `f` and the callables it carries (a partial's function, a bound
-    method's instance fields)."""
-    if f is None:
-        return set()
-    if isinstance(f, functools.partial):
-        return _modules_of(f.func).union(*(_modules_of(a) for a in (*f.args, *f.keywords.values()) if callable(a)))
-    if inspect.ismethod(f):
-        fields = [v for v in vars(f.__self__).values() if callable(v)] if hasattr(f.__self__, "__dict__") else []
-        return {f.__func__.__module__}.union(*(_modules_of(v) for v in fields))
-    if inspect.isfunction(f):
-        return {f.__module__}
-    fields = [v for v in vars(f).values() if callable(v)] if hasattr(f, "__dict__") else []
-    return {type(f).__module__}.union(*(_modules_of(v) for v in fields))
+def _module_of(f) -> str:
+    """The module defining callable `f`: a function's, a bound method's, or a callable object's
+    class's. (A closure's captured callables are not followed: reusable phases are built from
+    module-level code and dataclasses, `common.cvae_phase` and `dynamics`, never closures.)"""
+    f = getattr(f, "__func__", f)
+    return f.__module__ if inspect.isfunction(f) else type(f).__module__
 
 
 def phase_modules(phase: Phase) -> tuple[str, ...]:
     """Package-relative paths of the algorithm modules that define `phase`'s functions, with the
     algorithm modules those reference (`from bosa.algos import mopo`), transitively."""
-    todo = [m for f in (phase.init, phase.update, phase.finish) for m in _modules_of(f)]
+    todo = [_module_of(f) for f in (phase.init, phase.update, phase.finish) if f is not None]
     seen: set[str] = set()
     while todo:
         name = todo.pop()
