@@ -8,8 +8,9 @@ phase's key matches one a finished run published, the engine copies that run's c
 columns and metrics instead of recomputing them: the result is bit-identical, only wall time
 differs (the run's `result.json` lists the reused phases).
 
-The key hashes the bosa source code on a phase's compute path, the JAX version and backend, so a
-change to that code or another device starts afresh. That path is every module but the drivers
+The key hashes the bosa code on a phase's compute path (its syntax tree: comments, docstrings and
+layout are left out), the JAX version and backend, so a change to that code or another device
+starts afresh. That path is every module but the drivers
 (`OUTSIDE_CODE_HASH`) and the algorithm modules, plus the algorithm modules that define the
 phase's functions (`phase_modules`): editing IQL leaves BOSA's published ensemble valid, editing
 `bosa.py` invalidates its transition phase but not its behavior CVAE (built in `common.py`).
@@ -18,6 +19,7 @@ Entries live in `$BOSA_DATA/pretrained/KEY/` (or `$BOSA_REUSE_DIR`); deleting th
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import inspect
@@ -57,9 +59,22 @@ def _is_algorithm_module(rel: str) -> bool:
     return rel.startswith("algos/") and rel not in ("algos/api.py", "algos/common.py")
 
 
+def _code(path: Path) -> bytes:
+    """A module's syntax tree without docstrings (the tree already drops comments and layout), so
+    editing documentation keeps published phases valid."""
+    tree = ast.parse(path.read_bytes())
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body:
+            first = body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+                node.body = body[1:]
+    return ast.dump(tree).encode()
+
+
 def code_hash(package: Path, algorithm_modules: tuple[str, ...] = ()) -> str:
-    """sha256 of the package's source files that a pre-training phase's computation runs: all
-    but `OUTSIDE_CODE_HASH` and the algorithm modules not named in `algorithm_modules`."""
+    """sha256 of the code of the package's modules that a pre-training phase's computation runs:
+    all but `OUTSIDE_CODE_HASH` and the algorithm modules not named in `algorithm_modules`."""
     h = hashlib.sha256()
     for path in sorted(package.rglob("*.py")):
         rel = path.relative_to(package).as_posix()
@@ -68,7 +83,7 @@ def code_hash(package: Path, algorithm_modules: tuple[str, ...] = ()) -> str:
         if _is_algorithm_module(rel) and rel not in algorithm_modules:
             continue
         h.update(rel.encode())
-        h.update(path.read_bytes())
+        h.update(_code(path))
     return h.hexdigest()
 
 

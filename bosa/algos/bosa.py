@@ -31,7 +31,7 @@ elbo = -4d · loss + 0.12d, where `loss` (MSE + β·KL, per-dim means) is SPOT's
 log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. In the short demo the dual step
 drives λ from 0.1 to ~0.01 within a few hundred actor steps and E[log π̂_β] settles at ε_th, while
 SPOT with λ = 0.1 sits at loss ≈ 0.07: the constraint at exp(ε_th) = 0.1 is looser than SPOT's
-penalty. `lam_lr=0` keeps λ at λ_policy (the validation sweep runs both).
+penalty. `lam_lr=0` keeps λ at λ_policy (`sweeps/ablate-bosa.toml` runs it as `fixed-lambda`).
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
