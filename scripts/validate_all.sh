@@ -5,8 +5,9 @@
 # is locked and skipped, bosa.runlock):
 #   VALIDATE_CORE=0 nohup scripts/validate_all.sh > runs/validate_core0.log 2>&1 &
 #   VALIDATE_CORE=1 nohup scripts/validate_all.sh > runs/validate_core1.log 2>&1 &
-# Order: the cheap baselines (BC, TD3+BC, IQL twice: minutes each), SPOT (issue #4), BOSA (#5), the
-# remaining baselines (#6; CQL alone is many hours on a CPU), BOSA's ablations. VALIDATE_FIRST=SPEC
+# Order, shortest issue first: the cheap baselines (BC, TD3+BC, IQL twice: minutes each), SPOT
+# (issue #4), the remaining baselines (#6; CQL, last, is ~15 h on one busy core), BOSA (#5, ~66
+# core-hours), BOSA's ablations. VALIDATE_FIRST=SPEC
 # runs one sweep before that order (e.g. the second core on sweeps/validate-bosa.toml, so BOSA's
 # first seed finishes while the first core works through SPOT). Reports: docs/validation.md.
 set -uo pipefail
@@ -17,7 +18,7 @@ sweep() { echo "=== $(date -Is) bosa sweep $*"; taskset -c "$CORE" bosa sweep "$
 [ -n "${VALIDATE_FIRST:-}" ] && sweep "$VALIDATE_FIRST"
 sweep sweeps/validate-baselines.toml --only bc --only td3bc --only iql --only iql-official-schedule
 sweep sweeps/validate-spot.toml
-sweep sweeps/validate-bosa.toml
 sweep sweeps/validate-baselines.toml
+sweep sweeps/validate-bosa.toml
 sweep sweeps/ablate-bosa.toml
 echo "=== $(date -Is) all sweeps done"
