@@ -256,7 +256,8 @@ def sweep_cmd(
     if dry_run:
         out, runs = sweep.load(spec)
         for r in runs:
-            console.print(f"{r.status():8} {r.out}: bosa train {' '.join(r.command())}")
+            status, progress = r.status(), r.progress()
+            console.print(f"{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}")
         return
     out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus)
     _print_report(*report.write(out))

@@ -88,6 +88,29 @@ class Run:
             return "done"
         return "partial" if (self.out / "config.json").exists() else "new"
 
+    def progress(self) -> str:
+        """How far a started run got: the last logged step of each phase (in the order they ran)
+        and the last evaluation, e.g. "behavior 100k, transition 3k; eval 52.1 at 40k"."""
+        step = lambda n: f"{n // 1000}k" if n % 1000 == 0 else str(n)
+        phases = sorted(self.out.glob("metrics-*.csv"), key=lambda p: p.stat().st_mtime)
+        parts = []
+        for path in [*phases, self.out / "metrics.csv"]:
+            last = _last_row(path)
+            if last:
+                name = path.stem.removeprefix("metrics-") if path.stem != "metrics" else "main"
+                parts.append(f"{name} {step(int(last['step']))}")
+        last_eval = _last_row(self.out / "evals.csv")
+        evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step(int(last_eval['step']))}" if last_eval else ""
+        return ", ".join(parts) + evaluated
+
+
+def _last_row(path: Path) -> dict | None:
+    """The last data row of a CSV file with a header, or None (no file, or a header only)."""
+    if not path.exists():
+        return None
+    lines = path.read_text().strip().splitlines()
+    return dict(zip(lines[0].split(","), lines[-1].split(","))) if len(lines) > 1 else None
+
 
 def load(path: str | Path) -> tuple[Path, list[Run]]:
     """(output folder, runs) of a spec file; every problem is a one-line UserError."""

@@ -68,6 +68,8 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     _, runs = sweep.load(_spec(tmp_path, data_file, 300))
     assert [r.status() for r in runs] == ["done", "partial", "done"]
     assert _final_scores(runs[0].out)[0] == 300.0
+    step, score = _final_scores(runs[0].out)
+    assert runs[0].progress() == f"main 300; eval {score:.1f} at 300" and runs[1].progress().startswith("main 200;")
 
     rows, root = report.write(out)
     by_name = {r["run"]: r for r in rows}
@@ -170,3 +172,13 @@ def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input
     proc = subprocess.run(train_cmd, capture_output=True, text=True)
     assert proc.returncode == 2 and "no-such-data" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_progress_lists_phases_in_the_order_they_ran(tmp_path):
+    run = sweep.Run("bosa", 0, "bosa", "hopper-medium", tmp_path)
+    assert run.progress() == ""
+    (tmp_path / "metrics-transition.csv").write_text("step,loss\n1000,0.5\n2000,0.4\n")
+    (tmp_path / "metrics-behavior.csv").write_text("step,loss\n100000,0.1\n")
+    os.utime(tmp_path / "metrics-behavior.csv", (0, 0))  # finished first
+    (tmp_path / "metrics.csv").write_text("step,q\n")  # the main phase logged nothing yet
+    assert run.progress() == "behavior 100k, transition 2k"
