@@ -105,11 +105,12 @@ class Run:
 
 
 def _last_row(path: Path) -> dict | None:
-    """The last data row of a CSV file with a header, or None (no file, or a header only)."""
-    if not path.exists():
-        return None
-    lines = path.read_text().strip().splitlines()
-    return dict(zip(lines[0].split(","), lines[-1].split(","))) if len(lines) > 1 else None
+    """The last complete data row of a CSV file with a header, or None (no file, or no such row:
+    the trainer may be writing the last line right now)."""
+    lines = path.read_text().splitlines() if path.exists() else []
+    header = lines[0].split(",") if lines else []
+    complete = [row for row in (line.split(",") for line in lines[1:]) if len(row) == len(header) and row[-1]]
+    return dict(zip(header, complete[-1])) if complete else None
 
 
 def load(path: str | Path) -> tuple[Path, list[Run]]:

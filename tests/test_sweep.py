@@ -180,5 +180,5 @@ def test_progress_lists_phases_in_the_order_they_ran(tmp_path):
     (tmp_path / "metrics-transition.csv").write_text("step,loss\n1000,0.5\n2000,0.4\n")
     (tmp_path / "metrics-behavior.csv").write_text("step,loss\n100000,0.1\n")
     os.utime(tmp_path / "metrics-behavior.csv", (0, 0))  # finished first
-    (tmp_path / "metrics.csv").write_text("step,q\n")  # the main phase logged nothing yet
+    (tmp_path / "metrics.csv").write_text("step,q\n10")  # the main phase is writing its first line
     assert run.progress() == "behavior 100k, transition 2k"
