@@ -67,8 +67,8 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     sweep.run(_spec(tmp_path, data_file, 300), only=("td3bc",), log=lines.append)  # extends, resuming
     _, runs = sweep.load(_spec(tmp_path, data_file, 300))
     assert [r.status() for r in runs] == ["done", "partial", "done"]
-    assert _final_scores(runs[0].out)[0] == 300.0
     step, score = _final_scores(runs[0].out)
+    assert step == 300.0
     assert runs[0].progress() == f"main 300; eval {score:.1f} at 300" and runs[1].progress().startswith("main 200;")
 
     rows, root = report.write(out)

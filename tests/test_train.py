@@ -204,7 +204,7 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
 def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
     package = tmp_path / "bosa"
     shutil.copytree(Path(reuse.__file__).parent, package, ignore=shutil.ignore_patterns("policies", "__pycache__"))
-    edit = lambda rel, text="EDITED = 1": (package / rel).write_text((package / rel).read_text() + f"\n{text}\n")
+    edit = lambda rel: (package / rel).write_text((package / rel).read_text() + "\nEDITED = 1\n")  # a code change
     behavior, transition = algos.get("bosa").pretrain(algos.get("bosa").Config())
     assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/bosa.py",)
     mabe_prior = algos.get("mabe").pretrain(algos.get("mabe").Config())[1]
