@@ -265,10 +265,12 @@ def sweep_cmd(
 
 def _print_report(rows: list[dict], root: Path):
     table = Table(title=f"{root}: D4RL normalized score in the target env, mean ± std over seeds")
-    for col in rows[0]:
-        table.add_column(col)
+    shown = [col for col in rows[0] if any(r[col] != "-" for r in rows)]  # e.g. no filter column without BOSA
+    for col in shown:
+        # a narrow terminal keeps run names and scores on one line and folds the rest: nothing is cut
+        table.add_column(col, no_wrap=col == "run" or col.startswith("last"), overflow="fold")
     for r in rows:
-        table.add_row(*(escape(v) for v in r.values()))
+        table.add_row(*(escape(r[col]) for col in shown))
     console.print(table)
     console.print(f"written: {root / 'report.md'}, {root / 'report.tex'}, {root / 'report.png'}")
 

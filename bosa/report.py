@@ -91,6 +91,11 @@ def _scored(runs: list[RunResult]) -> list[RunResult]:
     return [r for r in evaluated if r.finished] or evaluated
 
 
+def step_label(n: int) -> str:
+    """200000 -> "200k", so step counts fit a terminal's table; other counts stay exact."""
+    return f"{n // 1000}k" if n and n % 1000 == 0 else str(n)
+
+
 def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
     """One row per group (in order of appearance), every value a display string."""
     rows = []
@@ -104,7 +109,7 @@ def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
             "run": name,
             "algo": ", ".join(sorted({r.algo for r in runs})),
             "seeds": f"{sum(r.finished for r in runs)}/{len(runs)} done",
-            "steps": "/".join(str(s) for s in steps) + f" of {max(r.planned for r in runs)}" if steps else "-",
+            "steps": "/".join(map(step_label, steps)) + f" of {step_label(max(r.planned for r in runs))}" if steps else "-",
             "last eval": _mean_std([r.evals[-1]["normalized_mean"] for r in scored]),
             f"last-{last} mean": _mean_std([np.mean([e["normalized_mean"] for e in r.evals[-last:]]) for r in scored]),
             "filter pass % src / tgt": f"{pass_rate('pass_source')} / {pass_rate('pass_target')}" if any("pass_source" in r.last_metrics for r in runs) else "-",

@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bosa import runlock
+from bosa.report import step_label
 from bosa.errors import UserError
 
 RUN_KEYS = {"algo", "target", "target_fraction", "sources", "env", "steps", "set", "seeds"}
@@ -91,16 +92,15 @@ class Run:
     def progress(self) -> str:
         """How far a started run got: the last logged step of each phase (in the order they ran)
         and the last evaluation, e.g. "behavior 100k, transition 3k; eval 52.1 at 40k"."""
-        step = lambda n: f"{n // 1000}k" if n % 1000 == 0 else str(n)
         phases = sorted(self.out.glob("metrics-*.csv"), key=lambda p: p.stat().st_mtime)
         parts = []
         for path in [*phases, self.out / "metrics.csv"]:
             last = _last_row(path)
             if last:
                 name = path.stem.removeprefix("metrics-") if path.stem != "metrics" else "main"
-                parts.append(f"{name} {step(int(last['step']))}")
+                parts.append(f"{name} {step_label(int(last['step']))}")
         last_eval = _last_row(self.out / "evals.csv")
-        evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step(int(last_eval['step']))}" if last_eval else ""
+        evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step_label(int(last_eval['step']))}" if last_eval else ""
         return ", ".join(parts) + evaluated
 
 

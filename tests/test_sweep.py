@@ -79,6 +79,9 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     assert by_name["td3bc"]["steps"] == "300 of 300" and by_name["bc-half"]["steps"] == "200 of 200"
     for name in ("report.md", "report.tex", "report.png"):
         assert (root / name).stat().st_size > 0
+    narrow = subprocess.run([sys.executable, "-m", "bosa.cli", "report", str(out)], capture_output=True, text=True, env={**os.environ, "COLUMNS": "60"})
+    assert narrow.returncode == 0 and by_name["td3bc"]["last eval"] in narrow.stdout  # scores stay on one line
+    assert "bc-half" in narrow.stdout and "pass" not in narrow.stdout  # no filter column without BOSA runs
 
     shared = tmp_path / "other-sweep"  # a second sweep's runs join the report, named by folder
     shutil.copytree(runs[1].out, shared / "bc-half" / "seed3")
