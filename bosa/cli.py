@@ -267,7 +267,8 @@ def _print_report(rows: list[dict], root: Path):
     table = Table(title=f"{root}: D4RL normalized score in the target env, mean ± std over seeds")
     shown = [col for col in rows[0] if any(r[col] != "-" for r in rows)]  # e.g. no filter column without BOSA
     for col in shown:
-        # a narrow terminal keeps run names and scores on one line and folds the rest: nothing is cut
+        # a narrow terminal keeps run names and scores on one line and folds the other columns
+        # (a terminal too narrow for them squeezes them out; report.md always has every column)
         table.add_column(col, no_wrap=col == "run" or col.startswith("last"), overflow="fold")
     for r in rows:
         table.add_row(*(escape(r[col]) for col in shown))

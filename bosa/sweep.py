@@ -46,8 +46,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bosa import runlock
-from bosa.report import step_label
 from bosa.errors import UserError
+from bosa.report import step_label
 
 RUN_KEYS = {"algo", "target", "target_fraction", "sources", "env", "steps", "set", "seeds"}
 BACKENDS = ("local", "ray")
