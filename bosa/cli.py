@@ -248,6 +248,7 @@ def sweep_cmd(
     cpus: float = typer.Option(1.0, help="ray: CPUs reserved per run"),
     gpus: float = typer.Option(0.0, help="ray: GPUs reserved per run (a fraction shares one GPU)"),
     only: list[str] = typer.Option([], help="train only these runs of the spec (repeatable)"),
+    seed: list[int] = typer.Option([], help="train only these seeds of the spec's runs (repeatable)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="list the runs and their status, train nothing"),
 ):
     """Train every run of a spec (skipping finished ones, resuming partial ones), then report."""
@@ -255,11 +256,11 @@ def sweep_cmd(
 
     if dry_run:
         out, runs = sweep.load(spec)
-        for r in runs:
+        for r in sweep.select(runs, tuple(only), tuple(seed)):
             status, progress = r.status(), r.progress()
             console.print(f"{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}")
         return
-    out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus)
+    out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed))
     _print_report(*report.write(out))
 
 

@@ -240,9 +240,18 @@ def _run_ray(todo: list[Run], address: str | None, cpus: float, gpus: float, log
             ray.shutdown()
 
 
+def select(runs: list[Run], only: tuple[str, ...] = (), seeds: tuple[int, ...] = ()) -> list[Run]:
+    """The runs named in `only` and of the seeds in `seeds` (each filter off when empty)."""
+    for flag, wanted, have in (("--only", only, {r.name for r in runs}), ("--seed", seeds, {r.seed for r in runs})):
+        missing = set(wanted) - have
+        if missing:
+            raise UserError(f"{flag}: not in the spec: {', '.join(map(str, sorted(missing)))} (it has {', '.join(map(str, sorted(have)))})")
+    return [r for r in runs if (not only or r.name in only) and (not seeds or r.seed in seeds)]
+
+
 def run(
     spec_path: str | Path, backend: str = "local", workers: int = 1, only: tuple[str, ...] = (), log=print,
-    address: str | None = None, cpus: float = 1.0, gpus: float = 0.0,
+    address: str | None = None, cpus: float = 1.0, gpus: float = 0.0, seeds: tuple[int, ...] = (),
 ) -> Path:  # fmt: skip
     """Train every unfinished run of the spec; return the sweep's output folder."""
     if backend not in BACKENDS:
@@ -250,11 +259,7 @@ def run(
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     out, runs = load(spec_path)
-    if only:
-        missing = set(only) - {r.name for r in runs}
-        if missing:
-            raise UserError(f"--only: no run named {', '.join(sorted(missing))} in {spec_path}")
-        runs = [r for r in runs if r.name in only]
+    runs = select(runs, only, seeds)
     todo = [r for r in runs if r.status() != "done"]
     where = f"{workers} at a time" if backend == "local" else f"on Ray, {cpus:g} CPU / {gpus:g} GPU per run"
     log(f"sweep {spec_path}: {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to train, {where} -> {out}")

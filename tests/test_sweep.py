@@ -153,6 +153,19 @@ def test_shipped_specs_name_real_algorithms_datasets_and_settings(spec):
         assert 0 < run.target_fraction <= 1 and run.steps and run.steps >= 200_000, run
 
 
+def test_select_filters_runs_by_name_and_seed_and_rejects_unknown_ones(tmp_path, data_file):
+    _, runs = sweep.load(_spec(tmp_path, data_file, 200))
+    pairs = lambda only=(), seeds=(): [(r.name, r.seed) for r in sweep.select(runs, only, seeds)]
+    assert pairs() == [("td3bc", 0), ("bc-half", 3), ("td3bc", 1)]
+    assert pairs(seeds=(1, 3)) == [("bc-half", 3), ("td3bc", 1)]
+    assert pairs(("td3bc",), (0,)) == [("td3bc", 0)]
+    assert pairs(("bc-half",), (0,)) == []  # both exist, not together
+    with pytest.raises(UserError, match="--seed: not in the spec: 2 \\(it has 0, 1, 3\\)"):
+        sweep.select(runs, seeds=(2,))
+    with pytest.raises(UserError, match="--only: not in the spec: cql"):
+        sweep.select(runs, only=("cql",))
+
+
 def test_report_scores_finished_seeds_alone_once_there_are_any():
     evals = lambda *scores: [{"step": 10.0 * (i + 1), "normalized_mean": s} for i, s in enumerate(scores)]
     done = report.RunResult("spot", 0, "spot", 30, evals(40.0, 50.0, 60.0), True, 60.0, {})
