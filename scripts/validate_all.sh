@@ -6,8 +6,8 @@
 #   VALIDATE_CORE=0 nohup scripts/validate_all.sh > runs/validate_core0.log 2>&1 &
 #   VALIDATE_CORE=1 nohup scripts/validate_all.sh > runs/validate_core1.log 2>&1 &
 # Order, shortest issue first: the cheap baselines (BC, TD3+BC, IQL twice: minutes each), SPOT
-# (issue #4), the remaining baselines (#6; CQL, last, is ~15 h on one busy core), BOSA (#5, ~49
-# core-hours left, docs/validation.md), BOSA's ablations. VALIDATE_FIRST="SPEC [OPTIONS]"
+# (issue #4), the remaining baselines (#6; CQL, last, is ~15 h on one busy core), BOSA (#5; what is
+# left: docs/validation.md), BOSA's ablations. VALIDATE_FIRST="SPEC [OPTIONS]"
 # runs one sweep before that order (e.g. the second core on sweeps/validate-bosa.toml, so BOSA's
 # first seed finishes while the first core works through SPOT; or
 # "sweeps/ablate-bosa.toml --seed 0 --only spot-penalty" for one diagnostic). Reports: docs/validation.md.
