@@ -22,8 +22,8 @@ The paper's grid (appendix, "Hyper-parameters of our BOSA training"): λ_policy 
 here it weights the filtered TD term on source rows (default 1, i.e. the equation as written).
 Our defaults, one choice from the grid: λ_policy = 0.1 as λ's initial value, exp(ε_th) = 0.1,
 exp(ε'_th) = 0.2 (the strictest; on hopper-mass it keeps 96.8% of the source rows and every
-target row, the looser 0.1 and 0.01 keep 97.6% and 98.5%; what it drops is mostly the source's
-falls, 81% of its terminal rows: docs/validation.md),
+target row, the looser 0.1 and 0.01 keep 97.6% and 98.5%; among what it drops are 81% of the
+source's terminal rows, the heavier hopper's falls: docs/validation.md),
 ensemble 5, w_cons = 0.1 (from the paper's {0, 0.1, 0.01}). The filter's log-likelihood is in
 normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
 
