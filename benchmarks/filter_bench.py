@@ -5,7 +5,7 @@
 Times the `finish` of BOSA's transition phase (the function a run calls once, after the
 ensemble is fitted) on synthetic hopper-shaped rows at paper sizes (750-750 CVAEs, L = 10
 importance samples); the cost does not depend on the values. Several --chunk values are timed
-one after another in the same process (default: the run's own, `bosa.auto_filter_chunk()`). Compilation is excluded
+one after another in the same process (default: the run's own, `transition_filter.auto_filter_chunk()`). Compilation is excluded
 (ahead-of-time compile, then one timed call). FLOPs: the matmuls of one chunk, from its jaxpr,
 times the number of chunks; the 1024² matmul peak is measured right before the timed call.
 """
@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from bosa import bench, train
-from bosa.algos import api, bosa
+from bosa.algos import api, bosa, transition_filter
 
 
 def run(rows: int, samples: int, chunk: int) -> dict:
@@ -58,4 +58,4 @@ if __name__ == "__main__":
     p.add_argument("--chunk", type=int, nargs="+", default=[0], help="rows per step (0: the default)")
     args = p.parse_args()
     for chunk in args.chunk:
-        print(json.dumps(run(args.rows, args.samples, chunk or bosa.auto_filter_chunk()), indent=2), flush=True)
+        print(json.dumps(run(args.rows, args.samples, chunk or transition_filter.auto_filter_chunk()), indent=2), flush=True)

@@ -7,16 +7,18 @@
 #   VALIDATE_CORE=1 nohup scripts/validate_all.sh > runs/validate_core1.log 2>&1 &
 # Order, shortest issue first: the cheap baselines (BC, TD3+BC, IQL twice: minutes each), SPOT
 # (issue #4), the remaining baselines (#6; CQL, last, is ~15 h on one busy core), BOSA (#5; what is
-# left: docs/validation.md), BOSA's ablations. VALIDATE_FIRST="SPEC [OPTIONS]"
-# runs one sweep before that order (e.g. the second core on sweeps/validate-bosa.toml, so BOSA's
+# left: docs/validation.md), BOSA's ablations. VALIDATE_FIRST="SPEC [OPTIONS][; SPEC [OPTIONS]...]"
+# runs those sweeps before that order (e.g. the second core on sweeps/validate-bosa.toml, so BOSA's
 # first seed finishes while the first core works through SPOT; or
-# "sweeps/ablate-bosa.toml --seed 0 --only spot-penalty" for one diagnostic). Reports: docs/validation.md.
+# "sweeps/ablate-bosa.toml --seed 0 --only spot-penalty; sweeps/validate-bosa.toml --seed 1").
+# Reports: docs/validation.md.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 CORE="${VALIDATE_CORE:-0}"
 sweep() { echo "=== $(date -Is) bosa sweep $*"; taskset -c "$CORE" bosa sweep "$@" || echo "=== $(date -Is) not finished: $*"; }
-[ -n "${VALIDATE_FIRST:-}" ] && sweep $VALIDATE_FIRST  # unquoted: a spec and its options
+IFS=';' read -ra FIRST <<< "${VALIDATE_FIRST:-}"
+for first in "${FIRST[@]}"; do sweep $first; done  # unquoted: a spec and its options
 sweep sweeps/validate-baselines.toml --only bc --only td3bc --only iql --only iql-official-schedule
 sweep sweeps/validate-spot.toml
 sweep sweeps/validate-baselines.toml

@@ -129,3 +129,33 @@ def test_filter_weights(pieces):
     assert np.all(w[source] == 0) and np.all(w[~source] == 1)
     w = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, filter=False, transition_weight=0.3)))
     assert np.allclose(w[source], 0.3)
+
+
+def test_without_filter_and_conservation_and_with_lambda_fixed_bosa_steps_as_spot(pieces):
+    """BOSA less its value-side terms, λ fixed at SPOT's λ / (4·dim A) (bosa.py's units), takes
+    SPOT's update: the same critics from the same state, batch and key, and an actor penalty with
+    SPOT's gradient (its one latent sample is drawn from another split of the key, so the actor
+    steps agree in distribution). A run of it differs from a SPOT run in its random stream only."""
+    from bosa.algos import spot
+
+    state, batch, _ = pieces
+    lam_spot, act_dim = 0.1, batch["actions"].shape[-1]
+    td3 = state.td3.replace(config=dataclasses.replace(state.td3.config, filter=False, conservation=False, lam_lr=0.0))
+    as_bosa = state.replace(td3=td3, lam=jnp.float32(lam_spot / (4 * act_dim)))
+    spot_config = spot.Config(**{f.name: getattr(td3.config, f.name) for f in dataclasses.fields(common.TD3Config)}, lam=lam_spot)
+    as_spot = spot.State(td3.replace(config=spot_config), state.behavior)
+    for step in range(2):  # the second step updates the actor too (policy delay 2)
+        key = jax.random.PRNGKey(10 + step)
+        as_bosa, bosa_metrics = jax.jit(bosa_algo.update)(as_bosa, batch, key)
+        as_spot, spot_metrics = jax.jit(spot.update)(as_spot, batch, key)
+    for a, b in zip(jax.tree.leaves(as_bosa.td3.critic.params), jax.tree.leaves(as_spot.td3.critic.params)):
+        np.testing.assert_array_equal(a, b)
+    assert np.isfinite(bosa_metrics["log_behavior"]) and float(as_bosa.lam) == pytest.approx(lam_spot / (4 * act_dim))
+
+    obs, pi = batch["observations"], td3.pi(td3.actor.params, batch["observations"])
+    k = jax.random.PRNGKey(3)
+    bosa_term = lambda a: -as_bosa.lam * (state.behavior.elbo(obs, a, k).mean() - td3.config.policy_threshold)
+    spot_term = lambda a: lam_spot * state.behavior.loss(obs, a, k).mean()
+    g_bosa, g_spot = jax.grad(bosa_term)(pi), jax.grad(spot_term)(pi)
+    assert float(jnp.abs(g_spot).max()) > 0
+    np.testing.assert_allclose(g_bosa, g_spot, rtol=1e-4, atol=1e-7 * float(jnp.abs(g_spot).max()))

@@ -206,7 +206,7 @@ def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
     shutil.copytree(Path(reuse.__file__).parent, package, ignore=shutil.ignore_patterns("policies", "__pycache__"))
     edit = lambda rel: (package / rel).write_text((package / rel).read_text() + "\nEDITED = 1\n")  # a code change
     behavior, transition = algos.get("bosa").pretrain(algos.get("bosa").Config())
-    assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/bosa.py",)
+    assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/transition_filter.py",)
     mabe_prior = algos.get("mabe").pretrain(algos.get("mabe").Config())[1]
     assert reuse.phase_modules(mabe_prior) == ("algos/mabe.py", "algos/mopo.py")  # mabe imports mopo
     keys = lambda: (reuse.code_hash(package), reuse.code_hash(package, reuse.phase_modules(transition)))
@@ -214,10 +214,11 @@ def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
     for rel in ("cli.py", "report.py", "zoo/collect.py", "algos/iql.py"):  # drivers, other algorithms
         edit(rel)
     assert keys() == before
-    source = (package / "algos/bosa.py").read_text()  # documentation of the hashed code
-    (package / "algos/bosa.py").write_text(source.replace('"""', '"""Reworded. ', 1).replace("\nimport ", "\n# a comment\n\nimport ", 1))
+    source = (package / "algos/transition_filter.py").read_text()  # documentation of the hashed code
+    (package / "algos/transition_filter.py").write_text(source.replace('"""', '"""Reworded. ', 1).replace("\nimport ", "\n# a comment\n\nimport ", 1))
+    edit("algos/bosa.py")  # BOSA's losses and defaults: outside its ensemble's key
     assert keys() == before
-    edit("algos/bosa.py")  # BOSA's filter changes its transition phase, not the behavior CVAE
+    edit("algos/transition_filter.py")  # BOSA's filter changes its transition phase, not the behavior CVAE
     after_bosa = keys()
     assert after_bosa[0] == before[0] and after_bosa[1] != before[1]
     edit("nets.py")  # shared code changes both

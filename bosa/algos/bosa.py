@@ -52,6 +52,7 @@ from flax import struct
 from bosa import nets
 from bosa.algos import common
 from bosa.algos.api import Spec
+from bosa.algos.transition_filter import TransitionFilter
 from bosa.data.dataset import SOURCE, TARGET
 
 
@@ -70,7 +71,7 @@ class Config(common.TD3Config):
     conservation_weight: float = 0.1  # w_cons
     ensemble: int = 5
     filter_samples: int = 10  # L importance samples per row for the filter
-    filter_chunk: int = 0  # rows per step of the one-time filter; 0: `auto_filter_chunk()`
+    filter_chunk: int = 0  # rows per step of the one-time filter; 0: `transition_filter.auto_filter_chunk()`
     # ablations
     policy_reg: bool = True
     filter: bool = True
@@ -83,44 +84,6 @@ class Config(common.TD3Config):
     vae_lr: float = 1e-3
     vae_batch_size: int = 256
     kl_weight: float = 0.5
-
-
-def auto_filter_chunk() -> int:
-    """Rows per step of the one-time filter on the default backend. On a CPU a step's decoder
-    activations (rows × members × L × 750 floats) must stay in cache: 32 rows filter 1.4× the rows/s
-    of 4096 on the 2-core development machine (benchmarks/filter_bench.py); an accelerator wants
-    large steps."""
-    return 32 if jax.default_backend() == "cpu" else 4096
-
-
-def transition_logp(models: nets.Density, members: int, data: dict, key, samples: int, chunk: int):
-    """min over the ensemble of log T̂(s'|s,a) for every row of `data`, `chunk` rows at a time."""
-    n = data["observations"].shape[0]
-    pad = -n % chunk
-    cols = [jnp.pad(data[k], ((0, pad), (0, 0))) for k in ("observations", "actions", "next_observations")]
-    obs, act, nxt = (c.reshape(-1, chunk, c.shape[-1]) for c in cols)
-
-    def one_chunk(args):
-        o, a, s2, k = args
-        x = jnp.concatenate([o, a], -1)
-        logp = jax.vmap(lambda m, mk: m.log_prob(x, s2, mk, samples))(models, jax.random.split(k, members))
-        return logp.min(0)
-
-    keys = jax.random.split(key, obs.shape[0])
-    return jax.lax.map(one_chunk, (obs, act, nxt, keys)).reshape(-1)[:n]
-
-
-@dataclass(frozen=True)
-class TransitionFilter:
-    """The transition phase's finish: adds the column `transition_logp` to every row."""
-
-    members: int
-    samples: int
-    chunk: int
-
-    def __call__(self, state: common.FitState, data, key):
-        chunk = self.chunk or auto_filter_chunk()
-        return state, {"transition_logp": transition_logp(state.model, self.members, data, key, self.samples, chunk)}
 
 
 def pretrain(config: Config):
