@@ -34,6 +34,9 @@ log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. In the short demo 
 drives λ from 0.1 to ~0.01 within a few hundred actor steps and E[log π̂_β] settles at ε_th, while
 SPOT with λ = 0.1 sits at loss ≈ 0.07: the constraint at exp(ε_th) = 0.1 is looser than SPOT's
 penalty. `lam_lr=0` keeps λ at λ_policy (`sweeps/ablate-bosa.toml` runs it as `fixed-lambda`).
+Measured on hopper-mass, seed 0, 200k updates (docs/validation.md): these defaults end at 9.4, and
+exp(ε_th) = 0.2 and 0.5 at 6.4 and 41.2, where λ fixed at 0.1/12 (SPOT's penalty) scores 74.5 on
+the same random stream: the Lagrangian, not the filter, is the suspect; more seeds are pending.
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
