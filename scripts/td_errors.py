@@ -37,10 +37,9 @@ batch["rewards"], batch["terminals"] = batch["rewards"].astype(jnp.float32), bat
 
 @jax.jit
 def values(batch, key):
-    q = td3.q(td3.critic.params, batch["observations"], batch["actions"])
-    target = common.td_target(td3, batch, key)
-    q_pi = td3.q(td3.critic.params, batch["observations"], td3.pi(td3.actor.params, batch["observations"]))
-    return q[0], target, q_pi[0]
+    q = td3.q1(td3.critic.params, batch["observations"], batch["actions"])
+    q_pi = td3.q1(td3.critic.params, batch["observations"], td3.pi(td3.actor.params, batch["observations"]))
+    return q, common.td_target(td3, batch, key), q_pi
 
 
 out = [values(jax.tree.map(lambda x: x[i : i + 4096], batch), jax.random.PRNGKey(i)) for i in range(0, len(rows), 4096)]
