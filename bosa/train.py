@@ -4,8 +4,10 @@ A run is a sequence of phases: the algorithm's pre-training stages (`pretrain`),
 (`init`/`update`, evaluated in the target env). Each phase calls its `update` `steps` times in
 chunks of `chunk` updates, one host call per chunk: the dataset lives on the device, batch
 indices are drawn with `jax.random` inside the jitted step, metrics are stacked out of the scan
-and logged once per chunk. The key of chunk c of phase p is fold_in(fold_in(seed, p), c), so a
-run resumed from a checkpoint repeats exactly the computation of an uninterrupted run.
+and logged once per chunk. The key of chunk c of phase p is fold_in(fold_in(seed, crc32(p's
+name)), c), so a run resumed from a checkpoint repeats exactly the computation of an
+uninterrupted run, and the "main" phases of two algorithms at one seed start from the same
+networks and draw the same batches whatever pre-training precedes them (paired comparisons).
 
 Run directory:
 
@@ -30,6 +32,7 @@ import sys
 import time
 import types
 import typing
+import zlib
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -54,9 +57,9 @@ class TrainConfig:
     batch_size: int = 256
     target_ratio: float | None = None  # fraction of each batch from D_target; None: uniform over D_mix
     chunk: int = 1000  # updates per host call (one lax.scan)
-    eval_every: int = 10_000
+    eval_every: int = 10_000  # 0: evaluate only at the end
     eval_episodes: int = 10
-    checkpoint_every: int = 10_000
+    checkpoint_every: int = 10_000  # 0: checkpoint only at each phase's end
 
 
 class TrainingDiverged(UserError):
@@ -279,6 +282,14 @@ class CsvLog:
         new = self.fields is None
         if new:
             self.fields = list(row)
+        elif not row.keys() <= set(self.fields):  # a metric added since the run started: widen the header
+            rows = list(csv.DictReader(self.path.open()))
+            self.fields += [k for k in row if k not in self.fields]
+            buf = io.StringIO()
+            writer = csv.DictWriter(buf, self.fields)
+            writer.writeheader()
+            writer.writerows(rows)
+            checkpoint.atomic_write_bytes(self.path, buf.getvalue().encode())
         with self.path.open("a", newline="") as f:
             writer = csv.DictWriter(f, self.fields)
             if new:
@@ -436,7 +447,7 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
     reuse_key = reuse.first_key(record["data"]["sha256"], seed, train_cfg.chunk) if reuse_phases else None
     with Progress(progress) as bar:
         for index, phase in enumerate(phases):
-            key = jax.random.fold_in(jax.random.PRNGKey(seed), index)
+            key = phase_key(seed, phase.name)
             reuse_key = reuse.next_key(reuse_key, index, phase) if phase.name != "main" else None
             phase_spec = dataclasses.replace(spec, pretrained=dict(pretrained))
             state = init_state(phase.init, jax.random.fold_in(key, 0), phase_spec, config)
@@ -486,6 +497,16 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
     return state
 
 
+def phase_key(seed: int, name: str) -> jax.Array:
+    """A phase's random key, from its name rather than its position among the run's phases."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(name.encode()) & 0x7FFFFFFF)
+
+
+def _due(start: int, step: int, every: int) -> bool:
+    """Whether steps (start, step] cross a multiple of `every` (0: never; the phase's end is handled apart)."""
+    return every > 0 and step // every > start // every
+
+
 def _stored_wall_time(out: Path) -> float:
     """Seconds the run had spent up to its latest checkpoint (the time since then was lost)."""
     metas = [checkpoint.load_meta(p) for p in (out / "checkpoints").glob("*.ckpt")]
@@ -521,7 +542,7 @@ def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig,
             if k != "step":
                 tb.add_scalar(f"{phase.name}/{k}", v, step)
         info = " ".join(f"{k} {v:.3g}" for k, v in list(row.items())[1:4])
-        if is_main and env is not None and (step // cfg.eval_every > start // cfg.eval_every or step == phase.steps):
+        if is_main and env is not None and (_due(start, step, cfg.eval_every) or step == phase.steps):
             result = evaluate.evaluate(lambda obs: np.asarray(policy(state, obs)), env, cfg.eval_episodes, seed)
             summary = {"step": step, **result.summary()}
             evals_log.write(summary)
@@ -530,12 +551,19 @@ def _run_phase(phase, state, step, key, data, spec, algo, env, cfg: TrainConfig,
             bar.log(f"step {step}: normalized score {summary['normalized_mean']:.1f} ± {summary['normalized_std']:.1f}")
             info = f"score {summary['normalized_mean']:.1f} " + info
         bar.advance(step, info)
-        if step // cfg.checkpoint_every > start // cfg.checkpoint_every or step == phase.steps:
+        if _due(start, step, cfg.checkpoint_every) or step == phase.steps:
             checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=wall(), reuse_key=reuse_key)
     return state
 
 
 # --- the command line -----------------------------------------------------------------------
+
+
+def training_mix(target: Dataset, target_fraction: float, sources: Sequence[str], seed: int) -> Dataset:
+    """D_mix as `bosa train` builds it: the target's subset (subset seed 0), then each source."""
+    if target_fraction < 1:
+        target = target.subset(target_fraction, seed=0)
+    return mix(target, [load_source(s, target, seed) for s in sources])
 
 
 def run_cli(
@@ -572,9 +600,7 @@ def run_cli(
         raise UserError(f"target dataset '{target}' does not name its env (metadata 'env'); pass --env VARIANT")
     if envs.spaces(env) != (tgt.obs_dim, tgt.act_dim):
         raise UserError(f"target dataset dims {tgt.obs_dim}/{tgt.act_dim} do not match env '{env}' {envs.spaces(env)}")
-    if target_fraction < 1:
-        tgt = tgt.subset(target_fraction, seed=0)
-    data = mix(tgt, [load_source(s, tgt, seed) for s in sources])
+    data = training_mix(tgt, target_fraction, sources, seed)
     quality = tgt.metadata.get("quality")
     config, train_cfg = resolve(algorithm, sets, env, quality, base)
     task = envs.parse_variant(env)[0]

@@ -23,10 +23,7 @@ a = p.parse_args()
 
 record = json.loads((a.run / "config.json").read_text())
 d = record["data"]
-target = train.load_dataset(d["target"])
-if d["target_fraction"] < 1:
-    target = target.subset(d["target_fraction"], seed=d["subset_seed"])
-data = train.mix(target, [train.load_source(s, target, record["seed"]) for s in d["sources"]])
+data = train.training_mix(train.load_dataset(d["target"]), d["target_fraction"], d["sources"], record["seed"])
 _, state, record = train.load_run(a.run)
 td3 = getattr(state, "td3", state)
 

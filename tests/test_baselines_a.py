@@ -47,8 +47,9 @@ def test_bcq_learns_from_a_known_good_policy(tmp_path, hopper_data):
 
 
 def test_cql_learns_from_a_known_good_policy(tmp_path, hopper_data):
-    # No behavior-cloning warm-up: the CQL penalty alone must keep SAC on the data.
-    sets = [*TINY, "batch_size=64", "bc_steps=0", "steps=500", "chunk=500", "eval_every=500"]
+    # No behavior-cloning warm-up: the CQL penalty alone must keep SAC on the data. At 500 steps
+    # seeds 0-3 scored 4 to 32 (a coin flip); at 1000 all four scored 28 to 34.
+    sets = [*TINY, "batch_size=64", "bc_steps=0", "steps=1000", "chunk=1000", "eval_every=1000"]
     algo, state, score, out = _train(tmp_path, "cql", hopper_data, sets)
     assert score > 10 * RANDOM_SCORE, score
     metrics = np.genfromtxt(out / "metrics.csv", delimiter=",", names=True)

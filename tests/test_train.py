@@ -142,6 +142,25 @@ def test_precomputed_columns_and_target_ratio_reach_every_batch(tmp_path):
         np.testing.assert_array_equal(f["is_source"], data.domain)
 
 
+def test_a_metric_added_since_a_run_started_widens_its_log_on_resume(tmp_path):
+    path = tmp_path / "metrics.csv"
+    log = train.CsvLog(path, None)
+    log.write({"step": 1, "loss": 0.5})
+    log.write({"step": 2, "loss": 0.4})
+    resumed = train.CsvLog(path, keep_until=1)  # as after a checkpoint at step 1, by newer code
+    resumed.write({"step": 2, "loss": 0.3, "td_only": 0.2})
+    assert list(csv.DictReader(path.open())) == [{"step": "1", "loss": "0.5", "td_only": ""}, {"step": "2", "loss": "0.3", "td_only": "0.2"}]
+
+
+def test_eval_and_checkpoint_every_zero_mean_only_at_the_end(tmp_path):
+    algo = algos.get("bc")
+    sets = ["hidden=8", "batch_size=32", "steps=30", "chunk=10", "eval_every=0", "checkpoint_every=0", "eval_episodes=1"]
+    config, train_cfg = train.resolve(algo, sets)
+    train.train(algo, rollouts(200), "hopper", tmp_path / "run", config, train_cfg)
+    assert [r["step"] for r in _rows(tmp_path / "run" / "evals.csv")] == ["30"]
+    assert checkpoint.load_meta(tmp_path / "run" / "checkpoints" / "main.ckpt")["step"] == 30
+
+
 def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     sets = ["hidden=8", "batch_size=16", "steps=20", "chunk=10", "eval_every=1000", "eval_episodes=1"]
     train.run_cli("td3bc", str(data_file), out=tmp_path / "r", sets=sets, progress=False)

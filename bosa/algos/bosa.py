@@ -40,7 +40,8 @@ the same random stream: the Lagrangian, not the filter, is the suspect; more see
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
-(no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter).
+(no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter). The last two
+that drop the filter also skip fitting the transition ensemble, which nothing else reads.
 """
 
 from __future__ import annotations
@@ -96,7 +97,12 @@ def pretrain(config: Config):
         "transition", config.transition_steps, x=("observations", "actions"), y="next_observations",
         rows="target", members=config.ensemble, finish=TransitionFilter(config.ensemble, config.filter_samples, config.filter_chunk), **cvae,
     )  # fmt: skip
-    return (behavior, transition)
+    return (behavior, transition) if uses_filter(config) else (behavior,)
+
+
+def uses_filter(config: Config) -> bool:
+    """Whether the TD loss reads the filter; the ablations that do not skip the ensemble (~4 h on a CPU)."""
+    return config.filter and not config.value_on_target
 
 
 @struct.dataclass
@@ -120,9 +126,8 @@ def td_weights(batch, config: Config):
     is_target = (batch["domain"] == TARGET).astype(jnp.float32)
     if config.value_on_target:
         return is_target
-    passed = (batch["transition_logp"] > config.filter_threshold).astype(jnp.float32)
-    keep = passed if config.filter else jnp.ones_like(passed)
-    return keep * (is_target + config.transition_weight * (1.0 - is_target))
+    weight = is_target + config.transition_weight * (1.0 - is_target)
+    return weight * (batch["transition_logp"] > config.filter_threshold) if config.filter else weight
 
 
 def critic_loss(params, td3: common.TD3State, batch, target):
@@ -130,10 +135,11 @@ def critic_loss(params, td3: common.TD3State, batch, target):
     config = td3.config
     is_source = (batch["domain"] == SOURCE).astype(jnp.float32)
     q = td3.q(params, batch["observations"], batch["actions"])  # [2, B]
-    td = (td_weights(batch, config) * (q - target) ** 2).mean(-1).sum()
+    weighted = td_weights(batch, config) * (q - target) ** 2
     conservation = jax.vmap(lambda qi: _masked_mean(qi, is_source))(q).sum()
-    loss = td + (config.conservation_weight * conservation if config.conservation else 0.0)
-    metrics = {"critic_loss": loss, "q_target": _masked_mean(q[0], 1.0 - is_source), "q_source": _masked_mean(q[0], is_source)}
+    loss = weighted.mean(-1).sum() + (config.conservation_weight * conservation if config.conservation else 0.0)
+    # critic_loss: the TD part alone, averaged over both critics as SPOT's is (comparable runs)
+    metrics = {"critic_loss": weighted.mean(), "q_target": _masked_mean(q[0], 1.0 - is_source), "q_source": _masked_mean(q[0], is_source)}
     return loss, metrics
 
 
@@ -157,14 +163,11 @@ def update(state: State, batch, key):
     acted = jnp.isfinite(metrics["log_behavior"])
     step = config.lam_lr * (jnp.nan_to_num(metrics["log_behavior"]) - config.policy_threshold)
     lam = jnp.where(acted & config.policy_reg, jnp.maximum(state.lam - step, 0.0), state.lam)
-    is_source = (batch["domain"] == SOURCE).astype(jnp.float32)
-    passed = batch["transition_logp"] > config.filter_threshold
-    metrics = {
-        **metrics,
-        "lam": lam,
-        "pass_source": _masked_mean(passed, is_source),
-        "pass_target": _masked_mean(passed, 1.0 - is_source),
-    }
+    metrics = {**metrics, "lam": lam}
+    if uses_filter(config):
+        is_source = (batch["domain"] == SOURCE).astype(jnp.float32)
+        passed = batch["transition_logp"] > config.filter_threshold
+        metrics |= {"pass_source": _masked_mean(passed, is_source), "pass_target": _masked_mean(passed, 1.0 - is_source)}
     return state.replace(td3=td3, lam=lam), metrics
 
 
