@@ -20,7 +20,7 @@ The paper's grid (appendix, "Hyper-parameters of our BOSA training"): λ_policy 
 λ_transition ∈ {0.1, 0.01, 0.05, 0.5, 0.12, 0.15, 0.2}; exp(ε_th), exp(ε'_th) ∈ {0.01, 0.1,
 0.08, 0.2}; ensemble size ∈ {5, 1}. λ_transition has no counterpart in the paper's equations:
 here it weights the filtered TD term on source rows (default 1, i.e. the equation as written).
-Our defaults, one choice from the grid: λ_policy = 0.1 as λ's initial value, exp(ε_th) = 0.1,
+Our defaults: λ_policy = 0.1 as λ's initial value, exp(ε_th) = 0.5 (outside the grid, below),
 exp(ε'_th) = 0.2 (the strictest; on hopper-mass it keeps 96.8% of the source rows and every
 target row, the looser 0.1 and 0.01 keep 97.6% and 98.5%; among what it drops are 81% of the
 source's terminal rows, the heavier hopper's falls: docs/validation.md),
@@ -34,9 +34,17 @@ log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. In the short demo 
 drives λ from 0.1 to ~0.01 within a few hundred actor steps and E[log π̂_β] settles at ε_th, while
 SPOT with λ = 0.1 sits at loss ≈ 0.07: the constraint at exp(ε_th) = 0.1 is looser than SPOT's
 penalty. `lam_lr=0` keeps λ at λ_policy (`sweeps/ablate-bosa.toml` runs it as `fixed-lambda`).
-Measured on hopper-mass, seed 0, 200k updates (docs/validation.md): these defaults end at 9.4, and
-exp(ε_th) = 0.2 and 0.5 at 6.4 and 41.2, where λ fixed at 0.1/12 (SPOT's penalty) scores 74.5 on
-the same random stream: the Lagrangian, not the filter, is the suspect; more seeds are pending.
+Why exp(ε_th) = 0.5, measured on hopper-mass, 200k updates (docs/validation.md): in our units the
+grid's thresholds (SPOT losses of 0.16 to 0.41 on hopper) sit 4 to 10 times further from the
+behavior's modes than SPOT's penalty keeps its policy (loss ≈ 0.04), and the dual step lets the
+policy go there. At exp(ε_th) = 0.1 (the default up to session 10) every run diverged: seed 0
+ended at 9.4, and on seeds 1 and 2 the Lagrangian alone (filter=false, conservation=false), which
+differs from SPOT only in its policy term on SPOT's own random stream, ended at 5.1 and LAG_S2
+where SPOT scored 79.3 and SPOT_S2; 0.2 diverged on seed 0 (6.4). At 0.5 the critics stayed at
+Q ≈ 300 on both seeds tried, ending at 41.2 (seed 0, full BOSA) and 61.7 (seed 1, the Lagrangian
+alone; last-3 76.5 against SPOT's 57.2). The paper does not say in which units its log π̂_β is
+taken. `lam_lr=0, lam_init=0.008333` is SPOT's fixed penalty instead (its λ / (4·dim A) on
+hopper and walker2d; 74.5 on seed 0 with BOSA's value side).
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
@@ -68,7 +76,7 @@ class Config(common.TD3Config):
     # supported policy optimization
     lam_init: float = 0.1  # λ_policy: λ's starting value
     lam_lr: float = 1e-3  # dual step size of λ
-    policy_threshold: float = math.log(0.1)  # ε_th
+    policy_threshold: float = math.log(0.5)  # ε_th (outside the paper's grid: module doc)
     # supported value optimization
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
