@@ -37,10 +37,10 @@ penalty. `lam_lr=0` keeps λ at λ_policy (`sweeps/ablate-bosa.toml` runs it as 
 Why exp(ε_th) = 0.5, measured on hopper-mass, 200k updates (docs/validation.md): in our units the
 grid's thresholds (SPOT losses of 0.16 to 0.41 on hopper) sit 4 to 10 times further from the
 behavior's modes than SPOT's penalty keeps its policy (loss ≈ 0.04), and the dual step lets the
-policy go there. At exp(ε_th) = 0.1 (the default up to session 10) every run diverged: seed 0
+policy go there. At exp(ε_th) = 0.1 (the default up to session 10) every run failed: seed 0
 ended at 9.4, and on seeds 1 and 2 the Lagrangian alone (filter=false, conservation=false), which
-differs from SPOT only in its policy term on SPOT's own random stream, ended at 5.1 and LAG_S2
-where SPOT scored 79.3 and SPOT_S2; 0.2 diverged on seed 0 (6.4). At 0.5 the critics stayed at
+differs from SPOT only in its policy term on SPOT's own random stream, ended at 5.1 and 38.6
+where SPOT scored 79.3 and 78.9; 0.2 diverged on seed 0 (6.4). At 0.5 the critics stayed at
 Q ≈ 300 on both seeds tried, ending at 41.2 (seed 0, full BOSA) and 61.7 (seed 1, the Lagrangian
 alone; last-3 76.5 against SPOT's 57.2). The paper does not say in which units its log π̂_β is
 taken. `lam_lr=0, lam_init=0.008333` is SPOT's fixed penalty instead (its λ / (4·dim A) on
