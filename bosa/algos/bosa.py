@@ -48,8 +48,9 @@ hopper and walker2d; 74.5 on seed 0 with BOSA's value side).
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
-(no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter). The last two
-that drop the filter also skip fitting the transition ensemble, which nothing else reads.
+(no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter). The two that
+drop the filter (`filter=False`, `value_on_target=True`) also skip fitting the transition
+ensemble, which nothing else reads.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def pretrain(config: Config):
 
 
 def uses_filter(config: Config) -> bool:
-    """Whether the TD loss reads the filter; the ablations that do not skip the ensemble (~4 h on a CPU)."""
+    """Whether the TD loss reads the filter column; when not, the ensemble (~4 h on a CPU) is not fitted."""
     return config.filter and not config.value_on_target
 
 
