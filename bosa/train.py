@@ -268,15 +268,19 @@ class CsvLog:
             kept = [r for r in rows if int(r["step"]) <= keep_until]
             if kept:
                 self.fields = list(rows[0].keys())
-                buf = io.StringIO()
-                writer = csv.DictWriter(buf, self.fields)
-                writer.writeheader()
-                writer.writerows(kept)
-                checkpoint.atomic_write_bytes(path, buf.getvalue().encode())
+                self._rewrite(kept)
             else:
                 path.unlink()
         elif path.exists():
             path.unlink()
+
+    def _rewrite(self, rows: list[dict]):
+        """Replace the file (atomically) by `rows` under the header `self.fields`."""
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, self.fields)
+        writer.writeheader()
+        writer.writerows(rows)
+        checkpoint.atomic_write_bytes(self.path, buf.getvalue().encode())
 
     def write(self, row: dict):
         new = self.fields is None
@@ -285,11 +289,7 @@ class CsvLog:
         elif not row.keys() <= set(self.fields):  # a metric added since the run started: widen the header
             rows = list(csv.DictReader(self.path.open()))
             self.fields += [k for k in row if k not in self.fields]
-            buf = io.StringIO()
-            writer = csv.DictWriter(buf, self.fields)
-            writer.writeheader()
-            writer.writerows(rows)
-            checkpoint.atomic_write_bytes(self.path, buf.getvalue().encode())
+            self._rewrite(rows)
         with self.path.open("a", newline="") as f:
             writer = csv.DictWriter(f, self.fields)
             if new:

@@ -4,7 +4,6 @@ terminal rows. Rebuilds D_mix from the run's config.json exactly as `bosa train`
   python scripts/td_errors.py RUN_DIR [--rows N] [--threshold LOG]"""
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -21,10 +20,9 @@ p.add_argument("--rows", type=int, default=200_000, help="random D_mix rows to e
 p.add_argument("--threshold", type=float, default=math.log(0.2), help="ε'_th for the filter groups")
 a = p.parse_args()
 
-record = json.loads((a.run / "config.json").read_text())
+_, state, record = train.load_run(a.run)
 d = record["data"]
 data = train.training_mix(train.load_dataset(d["target"]), d["target_fraction"], d["sources"], record["seed"])
-_, state, record = train.load_run(a.run)
 td3 = getattr(state, "td3", state)
 
 rows = np.arange(len(data)) if a.rows == 0 else np.sort(np.random.default_rng(0).choice(len(data), a.rows, replace=False))

@@ -73,13 +73,12 @@ def test_precomputed_filter_matches_direct_ensemble_evaluation(mix, bosa_run):
     assert agree.mean() > 0.95
 
 
-
 def test_spot_and_bosa_at_one_seed_share_their_main_phase_random_stream(mix, tmp_path):
     """The main phase's key comes from its name, not from how many pre-training phases precede
     it: BOSA (less its value-side terms) and SPOT at one seed take the same first critic step."""
     tiny = ["vae_hidden=16", "hidden=16,16", "vae_steps=10", "steps=1", "chunk=1"]
     critics = {}
-    for name, extra in (("spot", []), ("bosa", ["transition_steps=10", "filter=false", "conservation=false"])):
+    for name, extra in (("spot", []), ("bosa", ["filter=false", "conservation=false"])):
         algo = algos.get(name)
         config, train_cfg = train.resolve(algo, tiny + extra)
         state = train.train(algo, mix, None, tmp_path / name, config, train_cfg, seed=3)
@@ -87,6 +86,7 @@ def test_spot_and_bosa_at_one_seed_share_their_main_phase_random_stream(mix, tmp
     assert not (tmp_path / "bosa" / "checkpoints" / "transition.ckpt").exists()  # no filter: no ensemble
     for a, b in zip(critics["bosa"], critics["spot"], strict=True):
         np.testing.assert_array_equal(a, b)
+
 
 # --- each ablation changes exactly the term it names -------------------------------------------
 
