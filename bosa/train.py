@@ -93,10 +93,11 @@ def _fields(cls) -> dict[str, type]:
 
 
 def resolve(algo: api.Algorithm, sets: Sequence[str] = (), env: str | None = None, quality: str | None = None, base: dict | None = None):
-    """(algorithm config, train config): paper defaults, then the task's defaults (or `base`,
-    the resolved configs of an existing run), then `--set key=value` overrides."""
+    """(algorithm config, train config): paper defaults (the algorithm's and its engine
+    settings), then the task's defaults (or `base`, the resolved configs of an existing run),
+    then `--set key=value` overrides."""
     algo_fields, train_fields = _fields(algo.Config), _fields(TrainConfig)
-    overrides: dict[str, dict] = {"algo": {}, "train": {}}
+    overrides: dict[str, dict] = {"algo": {}, "train": dict(algo.train_defaults)}
     if base is not None:
         overrides = {"algo": dict(base["config"]), "train": dict(base["train"])}
     elif env is not None:

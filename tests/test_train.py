@@ -119,6 +119,14 @@ def test_set_values_are_parsed_by_field_type():
         train.resolve(algo, ["chunk=1.5"])
 
 
+def test_an_algorithm_s_engine_defaults_sit_under_set():
+    """BCQ trains on its paper's batch of 100 (DARA on BCQ too), the others on the engine's 256."""
+    assert train.resolve(algos.get("bcq"))[1].batch_size == 100
+    assert train.resolve(algos.get("dara", ["base=bcq"]))[1].batch_size == 100
+    assert train.resolve(algos.get("bcq"), ["batch_size=256"])[1].batch_size == 256
+    assert train.resolve(algos.get("td3bc"))[1].batch_size == 256
+
+
 def test_precomputed_columns_and_target_ratio_reach_every_batch(tmp_path):
     """A pre-training phase adds a per-transition column (as BOSA's filter); batches are 25% target."""
 

@@ -20,6 +20,9 @@ and optionally:
   are stored with the run and appear in every later batch.
 * ``task_defaults(env, quality) -> dict`` -- per-task overrides of ``Config`` (e.g. SPOT's
   λ), applied before ``--set``.
+* ``TRAIN_DEFAULTS`` -- a dict of engine settings (``TrainConfig`` fields) where the
+  algorithm's paper differs from the engine's defaults (e.g. BCQ's batch of 100), applied
+  before ``--set``.
 * ``schedule(config, main) -> tuple[Phase, ...]`` -- every phase of a run, given the engine's
   main phase (its steps are ``--steps``); for algorithms that rearrange the main phase itself
   (e.g. Finetune: part of the steps on source rows, the rest, as "main", on target rows).
@@ -94,11 +97,13 @@ class Algorithm:
     pretrain: Callable[..., tuple[Phase, ...]] = no_pretrain
     task_defaults: Callable[[str, str | None], dict] = no_task_defaults
     schedule: Callable[[Any, Phase], tuple[Phase, ...]] | None = None
+    train_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_module(cls, name: str, module: ModuleType) -> Algorithm:
         optional = {k: getattr(module, k) for k in ("pretrain", "task_defaults", "schedule") if hasattr(module, k)}
-        return cls(name, module.Config, module.init, module.update, module.act, **optional)
+        train_defaults = dict(getattr(module, "TRAIN_DEFAULTS", {}))
+        return cls(name, module.Config, module.init, module.update, module.act, **optional, train_defaults=train_defaults)
 
     def phases(self, config, main: Phase) -> tuple[Phase, ...]:
         """Every phase of a run, the last one named "main" (evaluated, saved as main.ckpt)."""

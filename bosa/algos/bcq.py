@@ -40,12 +40,15 @@ from bosa.algos import common
 from bosa.algos.api import Spec
 
 
+TRAIN_DEFAULTS = {"batch_size": 100}  # the paper's mini-batch; the engine's default is 256
+
+
 @dataclass(frozen=True)
 class Config:
     """BCQ's defaults (the paper's experimental details and the official code, github.com/sfujim/BCQ):
     400-300 actor (ξ) and critics, 750-750 CVAE, Adam 1e-3 for all three, γ 0.99, τ 0.005,
-    λ 0.75, Φ 0.05, n = 10 sampled actions. The paper's batch is 100; this library's engine
-    uses 256 for every algorithm (`--set batch_size=100` for the paper's)."""
+    λ 0.75, Φ 0.05, n = 10 sampled actions. Batch 100, the paper's (`TRAIN_DEFAULTS`; the
+    engine's default for the other algorithms is 256)."""
 
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
