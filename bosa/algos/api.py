@@ -102,8 +102,8 @@ class Algorithm:
     @classmethod
     def from_module(cls, name: str, module: ModuleType) -> Algorithm:
         optional = {k: getattr(module, k) for k in ("pretrain", "task_defaults", "schedule") if hasattr(module, k)}
-        train_defaults = dict(getattr(module, "TRAIN_DEFAULTS", {}))
-        return cls(name, module.Config, module.init, module.update, module.act, **optional, train_defaults=train_defaults)
+        optional["train_defaults"] = dict(getattr(module, "TRAIN_DEFAULTS", {}))
+        return cls(name, module.Config, module.init, module.update, module.act, **optional)
 
     def phases(self, config, main: Phase) -> tuple[Phase, ...]:
         """Every phase of a run, the last one named "main" (evaluated, saved as main.ckpt)."""
