@@ -104,7 +104,7 @@ def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
         steps = sorted({int(r.evals[-1]["step"]) for r in scored})
         pass_rate = lambda k: _mean_std([100 * r.last_metrics[k] for r in runs if k in r.last_metrics])
         walls = [r.wall_s / 60 for r in runs if r.wall_s is not None]
-        reused = sorted({p for r in runs for p in r.reused})  # their wall time is not in min / run
+        reused = sorted({p for r in runs for p in r.reused})  # their wall time is not in wall min / run
         rows.append({
             "run": name,
             "algo": ", ".join(sorted({r.algo for r in runs})),
@@ -113,7 +113,7 @@ def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
             "last eval": _mean_std([r.evals[-1]["normalized_mean"] for r in scored]),
             f"last-{last} mean": _mean_std([np.mean([e["normalized_mean"] for e in r.evals[-last:]]) for r in scored]),
             "filter pass % src / tgt": f"{pass_rate('pass_source')} / {pass_rate('pass_target')}" if any("pass_source" in r.last_metrics for r in runs) else "-",
-            "min / run": (f"{np.mean(walls):.1f}" + (f" (reused {', '.join(reused)})" if reused else "")) if walls else "-",
+            "wall min / run": (f"{np.mean(walls):.1f}" + (f" (reused {', '.join(reused)})" if reused else "")) if walls else "-",
         })  # fmt: skip
     return rows
 

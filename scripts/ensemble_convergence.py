@@ -1,0 +1,82 @@
+"""How many steps BOSA's transition ensemble needs before its filter settles (SPEC's recipe is
+10⁵ steps, ~2.4 h on 2 CPU cores). Fits the ensemble exactly as a run does (same keys, sampler
+and chunks, so the ensemble at step N is the one `--set transition_steps=N` gives) and, at each
+of `--at`, computes the filter column on all target rows and a fixed sample of source rows:
+quantiles, pass rates at the grid's ε'_th, and agreement with the previous checkpoint's cuts.
+Resumes from `OUT/transition.ckpt`; appends to `OUT/convergence.jsonl`.
+  python scripts/ensemble_convergence.py OUT [--at 5000 10000 20000] [--source-rows 100000]"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from bosa import checkpoint, train
+from bosa.algos import bosa
+from bosa.data.dataset import SOURCE
+
+p = argparse.ArgumentParser()
+p.add_argument("out", type=Path)
+p.add_argument("--target", default="hopper-medium")
+p.add_argument("--source", default="hopper-mass-medium")
+p.add_argument("--target-fraction", type=float, default=0.1)
+p.add_argument("--seed", type=int, default=0)
+p.add_argument("--at", type=int, nargs="+", default=[5000, 10000, 20000])
+p.add_argument("--source-rows", type=int, default=100_000)
+a = p.parse_args()
+a.out.mkdir(parents=True, exist_ok=True)
+
+data = train.training_mix(train.load_dataset(a.target), a.target_fraction, [a.source], a.seed)
+spec = train.make_spec(data)
+config = bosa.Config()
+phase = bosa.pretrain(config)[1]
+assert phase.name == "transition"
+device_data = train._device_data(data)
+run_chunk = train.chunk_fn(phase.update, train.sampler(phase, spec))
+key = train.phase_key(a.seed, phase.name)
+state = train.init_state(phase.init, jax.random.fold_in(key, 0), spec, config)
+ckpt, step = a.out / "transition.ckpt", 0
+if ckpt.exists():
+    state, meta = checkpoint.load(ckpt, state)
+    step = meta["step"]
+
+source_idx = np.flatnonzero(data.domain == SOURCE)
+rows = np.concatenate([np.arange(spec.n_target), np.random.default_rng(0).choice(source_idx, a.source_rows, replace=False)])
+sample = {k: v[rows] for k, v in device_data.items()}
+is_target = np.arange(len(rows)) < spec.n_target
+filter_fn = jax.jit(phase.finish)
+log = a.out / "convergence.jsonl"
+previous = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+prev_cut = np.load(a.out / "cut.npy") if (a.out / "cut.npy").exists() else None
+cfg = train.TrainConfig()
+chunk_keys = jax.random.fold_in(key, 1)
+for at in sorted(t for t in a.at if t > step):
+    while step < at:
+        length = min(cfg.chunk, at - step)
+        state, metrics, ok = run_chunk(state, device_data, jax.random.fold_in(chunk_keys, step // cfg.chunk), length)
+        assert bool(ok), f"diverged at step {step}"
+        step += length
+    checkpoint.save(ckpt, state, phase=phase.name, step=step)
+    logp = np.asarray(filter_fn(state, sample, jax.random.fold_in(key, 2))[1]["transition_logp"])
+    tgt, src = logp[is_target], logp[~is_target]
+    cut = src < config.filter_threshold
+    row = {
+        "step": step,
+        "cvae_loss": float(np.asarray(metrics["cvae_loss"]).mean()),
+        "target_q": dict(zip(("0.1%", "1%", "50%"), np.quantile(tgt, [0.001, 0.01, 0.5]).round(3).tolist())),
+        "target_min": round(float(tgt.min()), 3),
+        "source_q": dict(zip(("0.1%", "1%", "50%"), np.quantile(src, [0.001, 0.01, 0.5]).round(3).tolist())),
+        "source_min": round(float(src.min()), 3),
+        "source_pass": {f"log {e}": round(float((src > math.log(e)).mean()), 4) for e in (0.2, 0.1, 0.01)},
+        "target_pass": round(float((tgt > config.filter_threshold).mean()), 4),
+        "cuts_agree_with_previous": None if prev_cut is None else round(float((cut == prev_cut).mean()), 4),
+        "cut_overlap_with_previous": None if prev_cut is None else round(float((cut & prev_cut).sum() / max((cut | prev_cut).sum(), 1)), 4),
+    }  # fmt: skip
+    print(json.dumps(row), flush=True)
+    with log.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    np.save(a.out / "cut.npy", cut)
+    prev_cut = cut
