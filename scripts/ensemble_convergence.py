@@ -49,7 +49,6 @@ sample = {k: v[rows] for k, v in device_data.items()}
 is_target = np.arange(len(rows)) < spec.n_target
 filter_fn = jax.jit(phase.finish)
 log = a.out / "convergence.jsonl"
-previous = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
 prev_cut = np.load(a.out / "cut.npy") if (a.out / "cut.npy").exists() else None
 cfg = train.TrainConfig()
 chunk_keys = jax.random.fold_in(key, 1)
