@@ -2,8 +2,10 @@
 10⁵ steps, ~2.4 h on 2 CPU cores). Fits the ensemble exactly as a run does (same keys, sampler
 and chunks, so the ensemble at step N is the one `--set transition_steps=N` gives) and, at each
 of `--at`, computes the filter column on all target rows and a fixed sample of source rows:
-quantiles, pass rates at the grid's ε'_th, and agreement with the previous checkpoint's cuts.
-Resumes from `OUT/transition.ckpt`; appends to `OUT/convergence.jsonl`.
+quantiles, pass rates at the grid's ε'_th, and agreement with the previous checkpoint's cuts and
+with a second draw of the filter's samples on the same models (the noise floor of that agreement).
+Resumes from `OUT/transition.ckpt`; appends to `OUT/convergence.jsonl`, keeps each checkpoint's
+cut set (`OUT/cut-STEP.npy`) and ends with each one's overlap with the last.
   python scripts/ensemble_convergence.py OUT [--at 5000 10000 20000] [--source-rows 100000]"""
 
 import argparse
@@ -29,6 +31,12 @@ p.add_argument("--source-rows", type=int, default=100_000)
 a = p.parse_args()
 a.out.mkdir(parents=True, exist_ok=True)
 
+
+def overlap(cut, other):
+    """∩/∪ of two cut sets."""
+    return round(float((cut & other).sum() / max((cut | other).sum(), 1)), 4)
+
+
 data = train.training_mix(train.load_dataset(a.target), a.target_fraction, [a.source], a.seed)
 spec = train.make_spec(data)
 config = bosa.Config()
@@ -49,7 +57,8 @@ sample = {k: v[rows] for k, v in device_data.items()}
 is_target = np.arange(len(rows)) < spec.n_target
 filter_fn = jax.jit(phase.finish)
 log = a.out / "convergence.jsonl"
-prev_cut = np.load(a.out / "cut.npy") if (a.out / "cut.npy").exists() else None
+cuts = {int(f.stem.split("-")[1]): np.load(f) for f in a.out.glob("cut-*.npy")}  # step -> source rows cut
+prev_cut = cuts[max(cuts)] if cuts else None
 cfg = train.TrainConfig()
 chunk_keys = jax.random.fold_in(key, 1)
 for at in sorted(t for t in a.at if t > step):
@@ -62,6 +71,9 @@ for at in sorted(t for t in a.at if t > step):
     logp = np.asarray(filter_fn(state, sample, jax.random.fold_in(key, 2))[1]["transition_logp"])
     tgt, src = logp[is_target], logp[~is_target]
     cut = src < config.filter_threshold
+    # The same models with fresh filter samples: the overlap that sampling noise alone allows.
+    redrawn = np.asarray(filter_fn(state, sample, jax.random.fold_in(key, 3))[1]["transition_logp"])[~is_target]
+    redrawn_cut = redrawn < config.filter_threshold
     row = {
         "step": step,
         "cvae_loss": float(np.asarray(metrics["cvae_loss"]).mean()),
@@ -72,10 +84,16 @@ for at in sorted(t for t in a.at if t > step):
         "source_pass": {f"log {e}": round(float((src > math.log(e)).mean()), 4) for e in (0.2, 0.1, 0.01)},
         "target_pass": round(float((tgt > config.filter_threshold).mean()), 4),
         "cuts_agree_with_previous": None if prev_cut is None else round(float((cut == prev_cut).mean()), 4),
-        "cut_overlap_with_previous": None if prev_cut is None else round(float((cut & prev_cut).sum() / max((cut | prev_cut).sum(), 1)), 4),
+        "cut_overlap_with_previous": None if prev_cut is None else overlap(cut, prev_cut),
+        "cut_overlap_redrawn": overlap(cut, redrawn_cut),
     }  # fmt: skip
     print(json.dumps(row), flush=True)
     with log.open("a") as f:
         f.write(json.dumps(row) + "\n")
-    np.save(a.out / "cut.npy", cut)
-    prev_cut = cut
+    np.save(a.out / f"cut-{step}.npy", cut)
+    cuts[step] = prev_cut = cut
+
+# How close each earlier checkpoint's cut set is to the last one's: would stopping there do?
+if len(cuts) > 1:
+    by_step = {n: overlap(c, cuts[max(cuts)]) for n, c in sorted(cuts.items())}
+    print(json.dumps({"cut_overlap_with_step": max(cuts), "by_step": by_step}), flush=True)
