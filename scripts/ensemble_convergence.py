@@ -55,6 +55,7 @@ source_idx = np.flatnonzero(data.domain == SOURCE)
 rows = np.concatenate([np.arange(spec.n_target), np.random.default_rng(0).choice(source_idx, a.source_rows, replace=False)])
 sample = {k: v[rows] for k, v in device_data.items()}
 is_target = np.arange(len(rows)) < spec.n_target
+source_sample = {k: v[~is_target] for k, v in sample.items()}  # the redraw needs only the source rows
 filter_fn = jax.jit(phase.finish)
 log = a.out / "convergence.jsonl"
 cuts = {int(f.stem.split("-")[1]): np.load(f) for f in a.out.glob("cut-*.npy")}  # step -> source rows cut
@@ -72,7 +73,7 @@ for at in sorted(t for t in a.at if t > step):
     tgt, src = logp[is_target], logp[~is_target]
     cut = src < config.filter_threshold
     # The same models with fresh filter samples: the overlap that sampling noise alone allows.
-    redrawn = np.asarray(filter_fn(state, sample, jax.random.fold_in(key, 3))[1]["transition_logp"])[~is_target]
+    redrawn = np.asarray(filter_fn(state, source_sample, jax.random.fold_in(key, 3))[1]["transition_logp"])
     redrawn_cut = redrawn < config.filter_threshold
     row = {
         "step": step,
