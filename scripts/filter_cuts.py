@@ -1,6 +1,7 @@
-"""Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows, distance to an
-episode's end. Source rows follow the target rows in D_mix (`bosa.train`), so the run's
-`columns-transition.npz` lines up with the source `.npz` after `n_target` rows.
+"""Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows, and how near
+the source's falls (episodes that end in a terminal) its cuts lie. Source rows follow the target
+rows in D_mix (`bosa.train`), so the run's `columns-transition.npz` lines up with the source
+`.npz` after `n_target` rows.
   python scripts/filter_cuts.py RUN_DIR SOURCE.npz [--threshold LOG]"""
 
 import argparse
@@ -21,10 +22,12 @@ src = np.load(a.source)
 cut, target_cut = logp[n_target:] < a.threshold, logp[:n_target] < a.threshold
 term = src["terminals"].astype(bool)
 ends = np.flatnonzero(term | src["timeouts"].astype(bool))
-to_end = ends[np.minimum(np.searchsorted(ends, np.arange(len(cut))), len(ends) - 1)] - np.arange(len(cut))
+end_of_row = ends[np.minimum(np.searchsorted(ends, np.arange(len(cut))), len(ends) - 1)]
+to_end, falls = end_of_row - np.arange(len(cut)), term[end_of_row]  # falls: the row's episode ends in a terminal
 print(f"pass: target {1 - target_cut.mean():.3f}, source {1 - cut.mean():.3f} ({cut.sum()} source rows cut)")
 print(f"terminal rows cut: {(cut & term).sum()} of {term.sum()} ({cut[term].mean():.1%})")
-for k in (0, 1, 2, 5, 10, 20, 50):
-    print(f"rows {k:2d} steps before an end: {cut[to_end == k].mean():.1%} cut")
-print(f"rows > 50 steps from an end: {cut[to_end > 50].mean():.1%} cut; cut rows within 10 / 50 steps "
-      f"of an end: {(cut & (to_end <= 10)).sum() / cut.sum():.0%} / {(cut & (to_end <= 50)).sum() / cut.sum():.0%}")
+for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
+    m = falls & (to_end >= lo) & (to_end <= hi)
+    print(f"rows {lo}-{hi if hi < len(cut) else 'more'} steps before a fall: {m.sum():7d}, {cut[m].mean():.1%} cut")
+print(f"rows of episodes that time out: {(~falls).sum()}, {cut[~falls].mean():.1%} cut; cut rows within 20 steps "
+      f"of a fall: {(cut & falls & (to_end <= 20)).sum() / cut.sum():.0%}")
