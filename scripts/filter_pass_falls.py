@@ -2,9 +2,9 @@
 new run folder and let every source row within K steps of a fall (an episode that ends in a
 terminal) pass the filter. The filter cuts nearly all of those rows on walker2d's joint-noise
 source (`scripts/filter_cuts.py`), so the critic never sees the source's falls; training the new
-folder with the original run's command (`--out NEW --resume`) tests whether that is what makes
-BOSA's critics run away. At one seed the main phase draws the same random numbers as the
-original run, so the two are a paired comparison.
+folder with the original run's command (`--out NEW --resume --no-reuse`, printed) tests whether
+that is what makes BOSA's critics run away. At one seed the main phase draws the same random
+numbers as the original run, so the two are a paired comparison.
   python scripts/filter_pass_falls.py RUN_DIR SOURCE.npz NEW_DIR [--steps K]"""
 
 import argparse
@@ -38,7 +38,8 @@ columns = dict(np.load(a.run / "columns-transition.npz"))
 logp = columns["transition_logp"]
 logp[n_target:][near_fall] = np.inf
 np.savez(a.new / "columns-transition.npz", **columns)
-command = "bosa " + record["command"].split("cli.py ", 1)[1].replace(str(a.run), str(a.new))
+# --no-reuse: the copied phases with an edited column must never be published as the genuine ones
+command = "bosa " + record["command"].split("cli.py ", 1)[1].replace(str(a.run), str(a.new)) + " --no-reuse"
 record["command"] = f"{command}  # after scripts/filter_pass_falls.py --steps {a.steps}"
 (a.new / "config.json").write_text(json.dumps(record, indent=2))
 print(f"{near_fall.sum()} source rows within {a.steps} steps of a fall now pass; train with:\n{command}")
