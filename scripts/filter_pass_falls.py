@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+from filter_cuts import steps_before_fall  # this script's folder is on sys.path
 
 p = argparse.ArgumentParser()
 p.add_argument("run", type=Path)
@@ -23,10 +24,8 @@ a = p.parse_args()
 record = json.loads((a.run / "config.json").read_text())
 n_target = record["data"]["n_target"]
 src = np.load(a.source)
-term = src["terminals"].astype(bool)
-ends = np.flatnonzero(term | src["timeouts"].astype(bool))
-end_of_row = ends[np.minimum(np.searchsorted(ends, np.arange(len(term))), len(ends) - 1)]
-near_fall = term[end_of_row] & (end_of_row - np.arange(len(term)) <= a.steps)
+to_end, falls = steps_before_fall(src["terminals"], src["timeouts"])
+near_fall = falls & (to_end <= a.steps)
 
 a.new.mkdir(parents=True)
 (a.new / "checkpoints").mkdir()

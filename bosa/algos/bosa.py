@@ -24,8 +24,8 @@ Our defaults: λ_policy = 0.1 as λ's initial value, exp(ε_th) = 0.5 (outside t
 exp(ε'_th) = 0.2 (the strictest; on hopper-mass it keeps 96.8% of the source rows and every
 target row, the looser 0.1 and 0.01 keep 97.6% and 98.5%; among what it drops are 81% of the
 source's terminal rows, the heavier hopper's falls: docs/validation.md; on walker2d's joint-noise
-source, with a 20k-step ensemble, it drops 31% of the rows and 99.5% of the falls, and seed 0's
-critics diverged where the same run without the filter did not),
+source, with a 20k-step ensemble, it drops 31% of the rows and 99.5% of the falls, and on seeds 0
+and 1 the critics diverged where the same runs without the filter did not),
 ensemble 5, w_cons = 0.1 (from the paper's {0, 0.1, 0.01}). The filter's log-likelihood is in
 normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
 
