@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 from pathlib import Path
 
@@ -260,6 +261,8 @@ def sweep_cmd(
             status, progress = r.status(), r.progress()
             console.print(f"{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}")
         return
+    # SIGTERM (kill, pkill) unwinds like Ctrl-C, so the sweep stops the runs it started
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed))
     _print_report(*report.write(out))
 

@@ -23,7 +23,8 @@ Keys of a run (and of `defaults`): the `bosa train` options algo, target, target
 sources, env, steps, set, seeds. Runs are trained seed by seed (every run's first seed, then
 every run's second, ...), so a sweep stopped part-way still compares all of its runs. Rerunning
 a sweep skips finished runs (their result.json) and resumes interrupted ones from their
-checkpoints, so a sweep survives a kill or a session's end.
+checkpoints, so a sweep survives a kill or a session's end. A stopped sweep (Ctrl-C, `kill`) stops
+the local runs it started, which a rerun resumes.
 A run another process is training (`bosa.runlock`) is skipped, so two sweeps of one spec
 split its runs between them (across nodes, where the shared filesystem supports flock).
 
@@ -169,20 +170,28 @@ def _run_local(todo: list[Run], workers: int, log) -> list[Run]:
     if workers > 1:  # processes sharing one accelerator must not each grab most of its memory
         env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     pending, active, failed = list(todo), {}, []
-    while pending or active:
-        while pending and len(active) < workers:
-            r = pending.pop(0)
-            if _trained_elsewhere(r, log):
-                continue
-            log(f"start {r.name} seed {r.seed} ({r.status()}); log: {_log_path(r)}")
-            active[r] = (_start(r, env), time.perf_counter())
-        time.sleep(1.0)
-        for r, (proc, t0) in list(active.items()):
+    try:
+        while pending or active:
+            while pending and len(active) < workers:
+                r = pending.pop(0)
+                if _trained_elsewhere(r, log):
+                    continue
+                log(f"start {r.name} seed {r.seed} ({r.status()}); log: {_log_path(r)}")
+                active[r] = (_start(r, env), time.perf_counter())
+            time.sleep(1.0)
+            for r, (proc, t0) in list(active.items()):
+                if proc.poll() is None:
+                    continue
+                del active[r]
+                if not _finished(r, proc.returncode, time.perf_counter() - t0, log):
+                    failed.append(r)
+    finally:  # a stopped sweep (Ctrl-C, SIGTERM) stops its runs; they resume from their checkpoints
+        for r, (proc, _) in active.items():
             if proc.poll() is None:
-                continue
-            del active[r]
-            if not _finished(r, proc.returncode, time.perf_counter() - t0, log):
-                failed.append(r)
+                log(f"stop  {r.name} seed {r.seed} ({r.progress() or r.status()}); a rerun resumes it")
+                proc.terminate()
+        for proc, _ in active.values():
+            proc.wait()
     return failed
 
 

@@ -3,9 +3,11 @@
 import csv
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -198,3 +200,18 @@ def test_progress_lists_phases_in_the_order_they_ran(tmp_path):
     os.utime(tmp_path / "metrics-behavior.csv", (0, 0))  # finished first
     (tmp_path / "metrics.csv").write_text("step,q\n10")  # the main phase is writing its first line
     assert run.progress() == "behavior 100k, transition 2k"
+
+
+def test_a_stopped_sweep_stops_the_run_it_started(tmp_path, data_file):
+    """`kill` on a sweep used to leave its `bosa train` child training (and holding the folder)."""
+    spec = _spec(tmp_path, data_file, 10**6)
+    _, runs = sweep.load(spec)
+    proc = subprocess.Popen([sys.executable, "-m", "bosa.cli", "sweep", str(spec), "--only", "td3bc", "--seed", "0"], stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while runlock.holder(runs[0].out) is None:  # the child locks its folder before loading data
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.2)
+    proc.terminate()
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    assert "stop  td3bc seed 0" in proc.stdout.read()
+    assert runlock.holder(runs[0].out) is None  # the child is gone: a rerun can resume the folder
