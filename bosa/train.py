@@ -374,14 +374,17 @@ def _differences(a: dict, b: dict, prefix: str = "") -> dict:
     return out
 
 
-def _prepare_dir(out: Path, record: dict, resume: bool) -> bool:
-    """Write config.json for a new run, or check it matches when resuming. True if resuming."""
+def _prepare_dir(out: Path, record: dict, resume: bool, defaults: dict) -> bool:
+    """Write config.json for a new run, or check it matches when resuming. True if resuming.
+    `defaults` ({section: {field: default}}) stand in for fields a run's bosa did not have yet: a
+    setting added later defaults to what the code did before it existed."""
     path = out / "config.json"
     if path.exists():
         if not resume:
             raise UserError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         stored = json.loads(path.read_text())
-        new = json.loads(json.dumps(record, default=checkpoint._jsonable))
+        new, defaults = json.loads(json.dumps([record, defaults], default=checkpoint._jsonable))
+        stored |= {section: {**fields, **stored.get(section, {})} for section, fields in defaults.items()}
         new["train"]["steps"] = stored["train"]["steps"]  # extending a run with more steps is allowed
         changed = [f"{k} was {a!r}, now {b!r}" for k, (a, b) in _differences(stored, new).items()]
         if changed:
@@ -434,12 +437,12 @@ def train(
 
 def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases):
     """`train`'s body, run while this process holds the run folder's lock."""
-    resuming = _prepare_dir(out, record, resume)
+    resuming = _prepare_dir(out, record, resume, {"config": asdict(type(config)()), "train": asdict(TrainConfig())})
     (out / "result.json").unlink(missing_ok=True)  # a resumed run may be extended
     t0, wall_before = time.perf_counter(), _stored_wall_time(out) if resuming else 0.0
     wall = lambda: wall_before + time.perf_counter() - t0
     spec = make_spec(data)
-    device_data = _device_data(data)
+    device_data = {**_device_data(data), **jax.device_put(algo.columns(config, data))}
     main = api.Phase("main", train_cfg.steps, algo.init, algo.update, train_cfg.batch_size, target_ratio=train_cfg.target_ratio)
     phases = algo.phases(config, main)
     from tensorboardX import SummaryWriter

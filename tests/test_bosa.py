@@ -174,3 +174,31 @@ def test_without_filter_and_conservation_and_with_lambda_fixed_bosa_steps_as_spo
     g_bosa, g_spot = jax.grad(bosa_term)(pi), jax.grad(spot_term)(pi)
     assert float(jnp.abs(g_spot).max()) > 0
     np.testing.assert_allclose(g_bosa, g_spot, rtol=1e-4, atol=1e-7 * float(jnp.abs(g_spot).max()))
+
+
+def test_keep_falls_passes_exactly_the_rows_just_before_a_fall(pieces):
+    _, batch, _ = pieces
+    to_fall = np.full(len(batch["domain"]), -1, np.int32)
+    to_fall[-40:] = np.arange(40) % 8  # source rows 0..7 steps before a fall, the last 20 passing anyway
+    to_fall[:10] = np.arange(10)  # target rows: left to the filter
+    batch = {**batch, "steps_before_fall": jnp.asarray(to_fall), "transition_logp": batch["transition_logp"].at[:5].set(-5.0)}
+    config = bosa_algo.Config()
+    base = np.asarray(bosa_algo.td_weights(batch, config))
+    kept = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, keep_falls=3)))
+    near = (np.asarray(batch["domain"]) == 1) & (to_fall >= 0) & (to_fall < 3)
+    np.testing.assert_array_equal(kept, np.where(near, 1.0, base))
+    assert (base[near] == 0).sum() == 9  # cut source rows 0, 1 or 2 steps before a fall
+
+
+def test_keep_falls_reaches_the_batches_of_a_run(mix, tmp_path):
+    """`bosa.columns` gives every batch `steps_before_fall`: with a filter that cuts every row,
+    what passes is the source's falls (a third of the rows, each its own trajectory, fall in
+    either domain; the target's stay cut)."""
+    falls = np.arange(len(mix)) % 3 == 0
+    data = mix.replace(terminals=falls, timeouts=~falls)
+    algo = algos.get("bosa")
+    tiny = ["vae_hidden=16", "hidden=16,16", "vae_steps=10", "transition_steps=10", "steps=1", "chunk=1", "filter_chunk=2048"]
+    config, train_cfg = train.resolve(algo, [*tiny, "filter_threshold=1e9", "keep_falls=1"])
+    train.train(algo, data, None, tmp_path, config, train_cfg, seed=0)
+    metrics = np.genfromtxt(tmp_path / "metrics.csv", delimiter=",", names=True)
+    assert metrics["pass_target"] == 0 and 0.2 < metrics["pass_source"] < 0.45

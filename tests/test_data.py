@@ -337,6 +337,16 @@ def test_subset_is_seeded_whole_trajectories_and_about_the_fraction():
         assert sub.metadata["subset"] == {"fraction": fraction, "seed": 1}
 
 
+def test_steps_before_fall_counts_down_to_terminals_only():
+    falls = [6, 5, 4, 3, 2, 1, 0]  # toy trajectories of 7 (falls), 5 (times out), 9 (falls), 4 (cut off)
+    expected = np.array(falls + [-1] * 5 + list(range(8, -1, -1)) + [-1] * 4)
+    np.testing.assert_array_equal(toy(0).steps_before_fall(), expected)
+    cut_off = toy(0).take(np.arange(20))  # a trajectory cut off just before its terminal row never falls
+    np.testing.assert_array_equal(cut_off.steps_before_fall(), np.r_[expected[:12], [-1] * 8])
+    mix = concat(cut_off, toy(1))  # the target's cut-off end must not count down to the source's fall
+    np.testing.assert_array_equal(mix.steps_before_fall(), np.r_[cut_off.steps_before_fall(), expected])
+
+
 def test_concat_labels_domains_and_keeps_trajectories_apart():
     target, source = toy(0), toy(1)  # target's last trajectory is cut off (no terminal, no timeout)
     mix = concat(target, source)

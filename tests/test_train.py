@@ -176,8 +176,16 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
         train.run_cli("td3bc", str(data_file), out=tmp_path / "r", sets=sets, progress=False)
     with pytest.raises(train.UserError, match="config.alpha was 2.5, now 3.0"):
         train.run_cli("td3bc", str(data_file), out=tmp_path / "r", resume=True, sets=[*sets, "alpha=3"], progress=False)
+    stored = json.loads((tmp_path / "r" / "config.json").read_text())
+    del stored["config"]["alpha"], stored["train"]["eval_episodes"]  # as if written before they existed
+    (tmp_path / "r" / "config.json").write_text(json.dumps(stored))
+    with pytest.raises(train.UserError, match="config.alpha was 2.5, now 3.0"):  # the default stands in
+        train.run_cli("td3bc", str(data_file), out=tmp_path / "r", resume=True, sets=[*sets, "alpha=3", "steps=30"], progress=False)
+    with pytest.raises(train.UserError, match="train.eval_episodes was 10, now 1"):
+        train.run_cli("td3bc", str(data_file), out=tmp_path / "r", resume=True, sets=[*sets, "steps=30"], progress=False)
+    train.run_cli("td3bc", str(data_file), out=tmp_path / "r", resume=True, sets=[*sets[:-1], "steps=30"], progress=False)
     summary, record = train.evaluate_run(tmp_path / "r", episodes=1)
-    assert summary["step"] == 20 and record["algo"] == "td3bc"
+    assert summary["step"] == 30 and record["algo"] == "td3bc" and record["config"]["alpha"] == 2.5
     assert os.path.exists(tmp_path / "r" / "tb" / "main")
 
 

@@ -53,6 +53,13 @@ Ablations (the paper's appendix), each removing exactly one term:
 (no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter). The two that
 drop the filter (`filter=False`, `value_on_target=True`) also skip fitting the transition
 ensemble, which nothing else reads.
+
+`keep_falls=K` is not the paper's objective: the last K rows of every source trajectory that
+ends in a fall (a terminal) pass the filter whatever the ensemble says. On walker2d's joint-noise
+source the filter cuts 99.5% of the falls and 95-99% of the 20 rows before them: the target model
+has seen few falls (177 in the 10% target) and finds the source's implausible, so the critic never
+learns from the source what falling costs. K = 21 (the rows within 20 steps of a fall) is the
+test of that reading in docs/validation.md (sessions 16-17).
 """
 
 from __future__ import annotations
@@ -84,6 +91,7 @@ class Config(common.TD3Config):
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
     conservation_weight: float = 0.1  # w_cons
+    keep_falls: int = 0  # a source fall's last this-many rows pass the filter (0: the paper's filter; module doc)
     ensemble: int = 5
     filter_samples: int = 10  # L importance samples per row for the filter
     filter_chunk: int = 0  # rows per step of the one-time filter; 0: `transition_filter.auto_filter_chunk()`
@@ -132,13 +140,27 @@ def _masked_mean(x, mask):
     return (x * mask).sum() / jnp.maximum(mask.sum(), 1.0)
 
 
+def columns(config: Config, data) -> dict:
+    """`steps_before_fall` for `keep_falls` (`Dataset.steps_before_fall`)."""
+    return {"steps_before_fall": data.steps_before_fall()} if config.keep_falls and uses_filter(config) else {}
+
+
+def passes_filter(batch, config: Config):
+    """1[transition_logp > ε'_th], or a source row at most `keep_falls - 1` steps before a fall."""
+    passed = batch["transition_logp"] > config.filter_threshold
+    if config.keep_falls:
+        to_fall = batch["steps_before_fall"]
+        passed |= (batch["domain"] == SOURCE) & (to_fall >= 0) & (to_fall < config.keep_falls)
+    return passed
+
+
 def td_weights(batch, config: Config):
     """Per-row weight of the TD error: the supported value optimization's filter and λ_transition."""
     is_target = (batch["domain"] == TARGET).astype(jnp.float32)
     if config.value_on_target:
         return is_target
     weight = is_target + config.transition_weight * (1.0 - is_target)
-    return weight * (batch["transition_logp"] > config.filter_threshold) if config.filter else weight
+    return weight * passes_filter(batch, config) if config.filter else weight
 
 
 def critic_loss(params, td3: common.TD3State, batch, target):
@@ -177,7 +199,7 @@ def update(state: State, batch, key):
     metrics = {**metrics, "lam": lam}
     if uses_filter(config):
         is_source = (batch["domain"] == SOURCE).astype(jnp.float32)
-        passed = batch["transition_logp"] > config.filter_threshold
+        passed = passes_filter(batch, config)
         metrics |= {"pass_source": _masked_mean(passed, is_source), "pass_target": _masked_mean(passed, 1.0 - is_source)}
     return state.replace(td3=td3, lam=lam), metrics
 

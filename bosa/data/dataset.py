@@ -71,6 +71,15 @@ class Dataset:
         starts = np.concatenate([[0], ends[:-1]])
         return list(zip(starts.tolist(), ends.tolist()))
 
+    def steps_before_fall(self) -> np.ndarray:
+        """Per row, how many steps after it its trajectory falls (0 on the terminal row itself), or
+        -1 where the trajectory times out or is cut off instead."""
+        out = np.full(len(self), -1, np.int32)
+        for a, b in self.episode_bounds():
+            if self.terminals[b - 1]:
+                out[a:b] = np.arange(b - a - 1, -1, -1)
+        return out
+
     def episode_returns(self) -> np.ndarray:
         return np.array([self.rewards[a:b].sum() for a, b in self.episode_bounds()])
 
