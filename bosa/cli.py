@@ -208,6 +208,7 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", help="override a config field: key=value (repeatable)"),
     progress: bool = typer.Option(True, help="show a progress bar"),
     reuse: bool = typer.Option(True, help="copy pre-training phases an earlier run finished on the same data, seed, settings and code (bit-identical) instead of recomputing them"),
+    phases_from: Path = typer.Option(None, help="a run directory whose finished pre-training phases (same data, seed and settings; any bosa version) this run copies"),
     no_policy_reg: bool = typer.Option(False, "--no-policy-reg", help="BOSA ablation: no supported policy constraint"),
     no_filter: bool = typer.Option(False, "--no-filter", help="BOSA ablation: TD on every D_mix row"),
     no_conservation: bool = typer.Option(False, "--no-conservation", help="BOSA ablation: no w_cons·E_source[Q] term"),
@@ -220,7 +221,7 @@ def train_cmd(
     ablations = {"policy_reg=false": no_policy_reg, "filter=false": no_filter, "conservation=false": no_conservation, "value_on_target=true": value_on_target}  # fmt: skip
     sets += [flag for flag, on in ablations.items() if on]
     with runlock.hold(out, reentrant=True) if out else contextlib.nullcontext():  # before minutes of loading data
-        run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse)
+        run_dir = run_cli(algo, target, target_fraction, source, seed, out, resume, env, sets, progress, reuse, phases_from)
     console.print(f"run directory: {run_dir}")
 
 

@@ -127,11 +127,13 @@ def next_key(previous: str | None, index: int, phase: Phase) -> str | None:
     """The key of phase `index` given its predecessor's; None once a phase is not reusable."""
     if previous is None or phase.identity is None:
         return None
-    parts = (
-        previous, _code_hash(phase_modules(phase)), str(index), phase.name, str(phase.steps),
-        str(phase.batch_size), phase.rows, str(phase.members), str(phase.target_ratio), phase.identity,
-    )  # fmt: skip
+    parts = (previous, _code_hash(phase_modules(phase)), str(index), *map(str, settings(phase)))
     return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
+def settings(phase: Phase) -> tuple:
+    """What a phase computes beyond its data, seed, predecessors and code."""
+    return phase.name, phase.steps, phase.batch_size, phase.rows, phase.members, phase.target_ratio, phase.identity
 
 
 def _files(out: Path, name: str) -> list[Path]:
@@ -147,11 +149,17 @@ def fetch(key: str, out: Path, name: str) -> Path | None:
     entry = root() / key[:32]
     if not (entry / "info.json").exists():
         return None
+    return copy_phase(entry, out, name)
+
+
+def copy_phase(src: Path, out: Path, name: str) -> Path:
+    """Copy phase `name`'s columns and metrics from `src` (a cache entry or a run directory) into
+    run directory `out`; return its checkpoint in `src`."""
     ckpt = Path("checkpoints") / f"{name}.ckpt"
-    for rel in json.loads((entry / "info.json").read_text())["files"]:
-        if Path(rel) != ckpt:
-            checkpoint.atomic_write_bytes(out / rel, (entry / rel).read_bytes())
-    return entry / ckpt
+    for rel in _files(src, name):
+        if rel != ckpt:
+            checkpoint.atomic_write_bytes(out / rel, (src / rel).read_bytes())
+    return src / ckpt
 
 
 def publish(key: str, out: Path, name: str) -> None:

@@ -418,11 +418,14 @@ def train(
     progress: bool = False,
     data_info: dict | None = None,
     reuse_phases: bool = True,
+    phases_from: str | Path | None = None,
 ):
     """Run every phase of `algo` on `data` (target rows first, see `mix`); return the final state.
 
     With `reuse_phases`, a pre-training phase another run already finished on the same rows, seed,
-    settings and code is copied, not recomputed (`bosa.reuse`; bit-identical)."""
+    settings and code is copied, not recomputed (`bosa.reuse`; bit-identical). `phases_from`, a
+    run directory, supplies the pre-training phases it finished with the same rows, seed and
+    settings whatever bosa code computed them: `_phases_from`."""
     out = Path(out)
     config = config or algo.Config()
     train_cfg = train_cfg or TrainConfig()
@@ -432,10 +435,37 @@ def train(
         envs.parse_variant(env)
     record = _record(algo, config, train_cfg, seed, env, data, data_info)
     with runlock.hold(out):
-        return _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases)
+        return _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases, phases_from)
 
 
-def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases):
+def _phases_from(src: Path, algo, config, train_cfg, seed, record, phases) -> tuple[str, ...]:
+    """The leading pre-training phases run `src` finished with this run's algorithm, rows, seed,
+    chunk and phase settings (`reuse.settings`), which it may have computed with other bosa code:
+    the user's word replaces the code hash that guards `bosa.reuse` (e.g. after an edit to the
+    engine, a BOSA variant on the ensemble a run fitted for hours)."""
+    if not (src / "config.json").exists():
+        raise UserError(f"--phases-from {src}: not a run directory (no config.json)")
+    theirs = json.loads((src / "config.json").read_text())
+    pairs = {"algo": (theirs["algo"], algo.name), "seed": (theirs["seed"], seed), "data sha256": (theirs["data"]["sha256"], record["data"]["sha256"]), "chunk": (theirs["train"]["chunk"], train_cfg.chunk)}  # fmt: skip
+    differ = [f"{k} {a!r} there, {b!r} here" for k, (a, b) in pairs.items() if a != b]
+    if differ:
+        raise UserError(f"--phases-from {src}: another problem ({'; '.join(differ)})")
+    main = phases[-1]
+    their_config = _from_dict(type(config), {**asdict(type(config)()), **theirs["config"]})
+    shared = []
+    for mine, their in zip(phases[:-1], algo.phases(their_config, main)[:-1]):
+        ckpt = src / "checkpoints" / f"{mine.name}.ckpt"
+        meta = checkpoint.load_meta(ckpt) if ckpt.exists() else {}
+        done = meta.get("step", -1) >= mine.steps and (mine.finish is None or meta.get("finished", False))
+        if mine.identity is None or reuse.settings(mine) != reuse.settings(their) or not done:
+            break
+        shared.append(mine.name)
+    if not shared:
+        raise UserError(f"--phases-from {src}: it finished no pre-training phase with this run's settings")
+    return tuple(shared)
+
+
+def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases, phases_from):
     """`train`'s body, run while this process holds the run folder's lock."""
     resuming = _prepare_dir(out, record, resume, {"config": asdict(type(config)()), "train": asdict(TrainConfig())})
     (out / "result.json").unlink(missing_ok=True)  # a resumed run may be extended
@@ -445,6 +475,7 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
     device_data = {**_device_data(data), **jax.device_put(algo.columns(config, data))}
     main = api.Phase("main", train_cfg.steps, algo.init, algo.update, train_cfg.batch_size, target_ratio=train_cfg.target_ratio)
     phases = algo.phases(config, main)
+    copyable = _phases_from(Path(phases_from), algo, config, train_cfg, seed, record, phases) if phases_from else ()
     from tensorboardX import SummaryWriter
 
     pretrained, column_stats, reused = {}, {}, []
@@ -463,13 +494,17 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
                 same_code = meta.get("reuse_key") == reuse_key  # only what this code computed is published
                 if meta.get("reused"):
                     reused.append(phase.name)
-            published = reuse.fetch(reuse_key, out, phase.name) if step < phase.steps and reuse_key is not None else None
+            published, origin = None, reuse.root()
+            if step < phase.steps and phase.name in copyable:
+                published, origin = reuse.copy_phase(Path(phases_from), out, phase.name), phases_from
+            elif step < phase.steps and reuse_key is not None:
+                published = reuse.fetch(reuse_key, out, phase.name)
             if published is not None:
                 state, meta = checkpoint.load(published, state)
                 step, finished = meta["step"], meta.get("finished", False)
                 checkpoint.save(ckpt, state, **{**meta, "wall_s": wall(), "reused": True})
                 reused.append(phase.name)
-                bar.log(f"{phase.name}: reused a finished phase of an earlier run ({reuse.root()})")
+                bar.log(f"{phase.name}: reused a finished phase of an earlier run ({origin})")
             continuing = resuming or phase.name in reused
             tb = SummaryWriter(str(out / "tb" / phase.name), purge_step=step if continuing else None)
             try:
@@ -582,6 +617,7 @@ def run_cli(
     sets: Sequence[str] = (),
     progress: bool = True,
     reuse_phases: bool = True,
+    phases_from: Path | None = None,
 ):
     """`bosa train`: resolve the datasets and configs, then `train`. `--out DIR --resume` alone
     continues the run stored in DIR."""
@@ -613,7 +649,7 @@ def run_cli(
     name = Path(target).stem if Path(target).suffix else target
     out = out or Path("runs") / f"{algo}-{name}{'-x' + '-'.join(Path(s).stem for s in sources) if sources else ''}-seed{seed}"
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}
-    train(algorithm, data, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases)
+    train(algorithm, data, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases, phases_from)
     return out
 
 

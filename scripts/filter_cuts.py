@@ -1,8 +1,8 @@
 """Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows, and how near
-the source's falls (episodes that end in a terminal) its cuts lie. Source rows follow the target
-rows in D_mix (`bosa.train`), so the run's `columns-transition.npz` lines up with the source
-`.npz` after `n_target` rows.
-  python scripts/filter_cuts.py RUN_DIR SOURCE.npz [--threshold LOG]"""
+the source's falls (trajectories that end in a terminal) its cuts lie. Source rows follow the
+target rows in D_mix (`bosa.train`), so the run's `columns-transition.npz` lines up with the
+source dataset after `n_target` rows.
+  python scripts/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
 
 import argparse
 import json
@@ -11,33 +11,24 @@ from pathlib import Path
 
 import numpy as np
 
+from bosa.train import load_dataset
 
-
-def steps_before_fall(terminals, timeouts):
-    """Per row of a dataset: steps to its episode's last row, and whether that episode ends in a fall
-    (a terminal, not a timeout)."""
-    term = terminals.astype(bool)
-    ends = np.flatnonzero(term | timeouts.astype(bool))
-    end_of_row = ends[np.minimum(np.searchsorted(ends, np.arange(len(term))), len(ends) - 1)]
-    return end_of_row - np.arange(len(term)), term[end_of_row]
-
-
-if __name__ == "__main__":
-    p = argparse.ArgumentParser()
-    p.add_argument("run", type=Path)
-    p.add_argument("source", type=Path)
-    p.add_argument("--threshold", type=float, default=math.log(0.2), help="ε'_th (default: bosa's log 0.2)")
-    a = p.parse_args()
-    n_target = json.loads((a.run / "config.json").read_text())["data"]["n_target"]
-    logp = np.load(a.run / "columns-transition.npz")["transition_logp"]
-    src = np.load(a.source)
-    cut, target_cut = logp[n_target:] < a.threshold, logp[:n_target] < a.threshold
-    term = src["terminals"].astype(bool)
-    to_end, falls = steps_before_fall(src["terminals"], src["timeouts"])
-    print(f"pass: target {1 - target_cut.mean():.3f}, source {1 - cut.mean():.3f} ({cut.sum()} source rows cut)")
-    print(f"terminal rows cut: {(cut & term).sum()} of {term.sum()} ({cut[term].mean():.1%})")
-    for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
-        m = falls & (to_end >= lo) & (to_end <= hi)
-        print(f"rows {lo}-{hi if hi < len(cut) else 'more'} steps before a fall: {m.sum():7d}, {cut[m].mean():.1%} cut")
-    print(f"rows of episodes that time out: {(~falls).sum()}, {cut[~falls].mean():.1%} cut; cut rows within 20 steps "
-          f"of a fall: {(cut & falls & (to_end <= 20)).sum() / cut.sum():.0%}")
+p = argparse.ArgumentParser()
+p.add_argument("run", type=Path)
+p.add_argument("source")
+p.add_argument("--threshold", type=float, default=math.log(0.2), help="ε'_th (default: bosa's log 0.2)")
+a = p.parse_args()
+n_target = json.loads((a.run / "config.json").read_text())["data"]["n_target"]
+logp = np.load(a.run / "columns-transition.npz")["transition_logp"]
+src = load_dataset(a.source)
+cut, target_cut = logp[n_target:] < a.threshold, logp[:n_target] < a.threshold
+term = src.terminals
+to_fall = src.steps_before_fall()
+falls = to_fall >= 0
+print(f"pass: target {1 - target_cut.mean():.3f}, source {1 - cut.mean():.3f} ({cut.sum()} source rows cut)")
+print(f"terminal rows cut: {(cut & term).sum()} of {term.sum()} ({cut[term].mean():.1%})")
+for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
+    m = falls & (to_fall >= lo) & (to_fall <= hi)
+    print(f"rows {lo}-{hi if hi < len(cut) else 'more'} steps before a fall: {m.sum():7d}, {cut[m].mean():.1%} cut")
+print(f"rows of trajectories that time out or are cut off: {(~falls).sum()}, {cut[~falls].mean():.1%} cut; cut rows within 20 steps "
+      f"of a fall: {(cut & falls & (to_fall <= 20)).sum() / cut.sum():.0%}")

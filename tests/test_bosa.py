@@ -2,6 +2,7 @@
 the target), its ablations, and the precomputed filter."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,7 @@ import pytest
 
 from bosa import algos, train
 from bosa.algos import bosa as bosa_algo
-from bosa.algos import common
+from bosa.algos import api, common
 from bosa.data import concat
 from windy_point import WIND, toy
 
@@ -202,3 +203,23 @@ def test_keep_falls_reaches_the_batches_of_a_run(mix, tmp_path):
     train.train(algo, data, None, tmp_path, config, train_cfg, seed=0)
     metrics = np.genfromtxt(tmp_path / "metrics.csv", delimiter=",", names=True)
     assert metrics["pass_target"] == 0 and 0.2 < metrics["pass_source"] < 0.45
+
+
+def test_phases_from_copies_the_finished_phases_a_run_shares_and_refuses_another_problem(mix, bosa_run, tmp_path):
+    """`bosa train --phases-from RUN`: a variant of a run on its fitted ensemble, whatever code fitted it."""
+    algo, _, out, _ = bosa_run
+    sets = [*TINY, "transition_steps=1000", "filter_chunk=2048", "filter_threshold=-1.6"]
+    config, train_cfg = train.resolve(algo, [*sets, "conservation=false", "steps=1000"])
+    train.train(algo, mix, None, tmp_path / "variant", config, train_cfg, seed=0, reuse_phases=False, phases_from=out)
+    result = json.loads((tmp_path / "variant" / "result.json").read_text())
+    assert result["reused_phases"] == ["behavior", "transition"] and result["steps"] == 1000
+    assert (tmp_path / "variant" / "columns-transition.npz").read_bytes() == (out / "columns-transition.npz").read_bytes()
+
+    record = {"data": {"sha256": train.fingerprint(mix)}}
+    main = api.Phase("main", 1, algo.init, algo.update)
+    shares = lambda changes, seed=0: train._phases_from(out, algo, dataclasses.replace(config, **changes), train_cfg, seed, record, algo.phases(dataclasses.replace(config, **changes), main))
+    assert shares({"filter_samples": 5}) == ("behavior",)  # another filter: the ensemble must be refitted
+    with pytest.raises(train.UserError, match="seed 0 there, 1 here"):
+        shares({}, seed=1)
+    with pytest.raises(train.UserError, match="no pre-training phase"):
+        shares({"vae_steps": 999})

@@ -1,0 +1,38 @@
+"""Where a SPOT or BOSA policy leaves the behavior's support: the behavior CVAE's ELBO of the
+policy's action (the per-state term that BOSA's constraint and SPOT's penalty average over a batch)
+on random D_mix rows and on the trajectories' first rows, next to the data's own actions, and
+Q(s, pi(s)) there. The start states are a fraction of a percent of the rows, so a batch mean can
+hold while the policy is far outside the support exactly where every episode begins.
+  python scripts/policy_support.py RUN_DIR... [--rows N]"""
+
+import argparse
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bosa import train
+
+p = argparse.ArgumentParser()
+p.add_argument("runs", type=Path, nargs="+")
+p.add_argument("--rows", type=int, default=4096, help="random rows (and at most this many first rows)")
+p.add_argument("--samples", type=int, default=16, help="latent samples averaged per ELBO")
+a = p.parse_args()
+for run in a.runs:
+    _, state, record = train.load_run(run)
+    td3, behavior = state.td3 if hasattr(state, "td3") else state, state.behavior
+    d = record["data"]
+    data = train.training_mix(train.load_dataset(d["target"]), d["target_fraction"], d["sources"], record["seed"])
+    starts = np.array([start for start, _ in data.episode_bounds()])
+    rng = np.random.default_rng(0)
+    keys = jax.random.split(jax.random.PRNGKey(0), a.samples)
+    elbo = jax.jit(lambda o, act: jax.vmap(lambda k: behavior.elbo(o, act, k))(keys).mean(0))
+    print(f"{run} (step {record['step']})")
+    for name, rows in (("random rows", rng.choice(len(data), a.rows, replace=False)), ("first rows", rng.permutation(starts)[: a.rows])):
+        obs = jnp.asarray(data.observations[rows])
+        pi = td3.pi(td3.actor.params, obs)
+        lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, jnp.asarray(data.actions[rows])))
+        q = float(td3.q1(td3.critic.params, obs, pi).mean())
+        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (10/50/90%: {np.percentile(lb, 10):.2f}/"
+              f"{np.median(lb):.2f}/{np.percentile(lb, 90):.2f}), the data's actions {lb_data.mean():6.2f}, Q(s, pi(s)) {q:.0f}")
