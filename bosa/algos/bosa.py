@@ -58,8 +58,11 @@ ensemble, which nothing else reads.
 ends in a fall (a terminal) pass the filter whatever the ensemble says. On walker2d's joint-noise
 source the filter cuts 99.5% of the falls and 95-99% of the 20 rows before them: the target model
 has seen few falls (177 in the 10% target) and finds the source's implausible, so the critic never
-learns from the source what falling costs. K = 21 (the rows within 20 steps of a fall) is the
-test of that reading in docs/validation.md (sessions 16-17).
+learns from the source what falling costs. At K = 21 (the rows within 20 steps of a fall) no run
+diverged where the filter as written did (seeds 0 and 1 at ε'_th = log 0.2, seed 0 at log 0.01);
+seed 1 ended at 57.9 instead of -0.1. The policies still fall early in many evaluations, having left
+the behavior's support at the start states, where the batch-mean constraint does not bind
+(docs/validation.md, sessions 16-17).
 """
 
 from __future__ import annotations
