@@ -451,7 +451,7 @@ def _phases_from(src: Path, algo, config, train_cfg, seed, record, phases) -> tu
     if differ:
         raise UserError(f"--phases-from {src}: another problem ({'; '.join(differ)})")
     main = phases[-1]
-    their_config = _from_dict(type(config), {**asdict(type(config)()), **theirs["config"]})
+    their_config = _from_dict(type(config), theirs["config"])  # fields it predates take their defaults
     shared = []
     for mine, their in zip(phases[:-1], algo.phases(their_config, main)[:-1]):
         ckpt = src / "checkpoints" / f"{mine.name}.ckpt"

@@ -21,7 +21,7 @@ p.add_argument("--samples", type=int, default=16, help="latent samples averaged 
 a = p.parse_args()
 for run in a.runs:
     _, state, record = train.load_run(run)
-    td3, behavior = state.td3 if hasattr(state, "td3") else state, state.behavior
+    td3, behavior = getattr(state, "td3", state), state.behavior
     d = record["data"]
     data = train.training_mix(train.load_dataset(d["target"]), d["target_fraction"], d["sources"], record["seed"])
     starts = np.array([start for start, _ in data.episode_bounds()])
