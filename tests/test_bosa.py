@@ -177,6 +177,37 @@ def test_without_filter_and_conservation_and_with_lambda_fixed_bosa_steps_as_spo
     np.testing.assert_allclose(g_bosa, g_spot, rtol=1e-4, atol=1e-7 * float(jnp.abs(g_spot).max()))
 
 
+def test_every_state_constraint_pulls_back_only_the_states_below_the_threshold(pieces):
+    """policy_constraint="every_state" (Eq. 3's "for all s"): the constraint is the mean shortfall
+    under ε_th, so states above it add nothing, and λ stops rising once no state is below it,
+    where the batch-mean constraint (Eq. 4) would lower λ."""
+    state, batch, _ = pieces
+    obs, key, lam = batch["observations"], jax.random.PRNGKey(1), jnp.float32(0.5)
+    k_drop, k_density = jax.random.split(key)
+    log_beta = np.asarray(state.behavior.elbo(obs, state.td3.pi(state.td3.actor.params, obs, k_drop), k_density))
+    threshold = float(np.median(log_beta))
+
+    def actor(**changes):
+        td3 = state.td3.replace(config=dataclasses.replace(state.td3.config, **changes))
+        return bosa_algo.actor_loss(td3.actor.params, td3, batch, key, state.behavior, lam)
+
+    (loss, metrics), (free, _) = actor(policy_constraint="every_state", policy_threshold=threshold), actor(policy_reg=False)
+    shortfall = np.minimum(log_beta - threshold, 0.0).mean()
+    assert shortfall < 0 and float(metrics["policy_constraint"]) == pytest.approx(shortfall, rel=1e-4)
+    assert float(loss - free) == pytest.approx(-0.5 * shortfall, rel=1e-4)
+
+    def lam_after(constraint):
+        td3 = state.td3.replace(config=dataclasses.replace(state.td3.config, policy_constraint=constraint, policy_threshold=float(log_beta.min()) - 50))
+        moved = state.replace(td3=td3, lam=lam)
+        for step in range(2):  # the second step updates the actor (policy delay 2)
+            moved, _ = jax.jit(bosa_algo.update)(moved, batch, jax.random.PRNGKey(10 + step))
+        return float(moved.lam)
+
+    assert lam_after("every_state") == 0.5 and lam_after("mean") < 0.5
+    with pytest.raises(ValueError, match="policy_constraint"):
+        bosa_algo.init(key, None, bosa_algo.Config(policy_constraint="each"))
+
+
 def test_keep_falls_passes_exactly_the_rows_just_before_a_fall(pieces):
     _, batch, _ = pieces
     to_fall = np.full(len(batch["domain"]), -1, np.int32)

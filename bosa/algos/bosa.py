@@ -63,6 +63,13 @@ diverged where the filter as written did (seeds 0 and 1 at ε'_th = log 0.2, see
 seed 1 ended at 57.9 instead of -0.1. The policies still fall early in many evaluations, having left
 the behavior's support at the start states, where the batch-mean constraint does not bind
 (docs/validation.md, sessions 16-17).
+
+`policy_constraint="every_state"` puts the policy constraint at every state, as the paper's Eq. 3
+((s, π(s)) ∈ D_mix for all s) asks, instead of on the batch mean (its Eq. 4, the default "mean"):
+λ weighs the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)], which is 0 only when no state is
+below ε_th, so the policy cannot buy its support at most states with leaving it at a few. λ never
+falls under it: it rises while any sampled state is below ε_th. Both constraints log
+`policy_shortfall` (that mean shortfall) beside `log_behavior` (the batch mean).
 """
 
 from __future__ import annotations
@@ -90,6 +97,7 @@ class Config(common.TD3Config):
     lam_init: float = 0.1  # λ_policy: λ's starting value
     lam_lr: float = 1e-3  # dual step size of λ
     policy_threshold: float = math.log(0.5)  # ε_th (outside the paper's grid: module doc)
+    policy_constraint: str = "mean"  # "mean": E[log π̂_β] ≥ ε_th (Eq. 4); "every_state": log π̂_β ≥ ε_th at each state (Eq. 3)
     # supported value optimization
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
@@ -127,6 +135,9 @@ def uses_filter(config: Config) -> bool:
     return config.filter and not config.value_on_target
 
 
+CONSTRAINTS = ("mean", "every_state")
+
+
 @struct.dataclass
 class State:
     td3: common.TD3State
@@ -135,6 +146,8 @@ class State:
 
 
 def init(key, spec: Spec, config: Config) -> State:
+    if config.policy_constraint not in CONSTRAINTS:
+        raise ValueError(f"policy_constraint must be one of {', '.join(CONSTRAINTS)}, got {config.policy_constraint!r}")
     td3 = common.init_td3(key, spec, config)
     return State(td3, spec.pretrained["behavior"].model, jnp.asarray(config.lam_init, jnp.float32))
 
@@ -180,24 +193,31 @@ def critic_loss(params, td3: common.TD3State, batch, target):
 
 
 def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
-    """Supported policy optimization: -Q/mean|Q| - λ (E[log π̂_β(π(s)|s)] - ε_th)."""
+    """Supported policy optimization: -Q/mean|Q| - λ·c, c ≥ 0 the support constraint.
+
+    c = E[log π̂_β(π(s)|s)] - ε_th for `policy_constraint="mean"` (the paper's Eq. 4), or the mean
+    shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)] for "every_state" (Eq. 3's "for all s": only
+    states below the threshold are pulled back, and c = 0 only when none is)."""
     config = td3.config
     k_drop, k_density = jax.random.split(key)
     pi = td3.pi(params, batch["observations"], k_drop)
     q = td3.q1(td3.critic.params, batch["observations"], pi)
     q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
-    log_beta = behavior.elbo(batch["observations"], pi, k_density).mean()
-    loss = q_term - (lam * (log_beta - config.policy_threshold) if config.policy_reg else 0.0)
-    return loss, {"actor_loss": loss, "log_behavior": log_beta}
+    log_beta = behavior.elbo(batch["observations"], pi, k_density)
+    shortfall = jnp.minimum(log_beta - config.policy_threshold, 0.0).mean()
+    constraint = shortfall if config.policy_constraint == "every_state" else log_beta.mean() - config.policy_threshold
+    loss = q_term - (lam * constraint if config.policy_reg else 0.0)
+    metrics = {"actor_loss": loss, "log_behavior": log_beta.mean(), "policy_shortfall": shortfall, "policy_constraint": constraint}
+    return loss, metrics
 
 
 def update(state: State, batch, key):
     config = state.td3.config
     actor = lambda params, td3, batch, key: actor_loss(params, td3, batch, key, state.behavior, state.lam)
     td3, metrics = common.td3_update(state.td3, batch, key, actor, critic_loss)
-    # Dual step on λ (min over λ ≥ 0 of λ·(E log π̂ - ε_th)), on the steps where the actor moved.
-    acted = jnp.isfinite(metrics["log_behavior"])
-    step = config.lam_lr * (jnp.nan_to_num(metrics["log_behavior"]) - config.policy_threshold)
+    # Dual step on λ (min over λ ≥ 0 of λ·c), on the steps where the actor moved.
+    acted = jnp.isfinite(metrics["policy_constraint"])
+    step = config.lam_lr * jnp.nan_to_num(metrics["policy_constraint"])
     lam = jnp.where(acted & config.policy_reg, jnp.maximum(state.lam - step, 0.0), state.lam)
     metrics = {**metrics, "lam": lam}
     if uses_filter(config):
