@@ -67,7 +67,7 @@ the behavior's support at the start states, where the batch-mean constraint does
 `policy_constraint="every_state"` puts the policy constraint at every state, as the paper's Eq. 3
 ((s, π(s)) ∈ D_mix for all s) asks, instead of on the batch mean (its Eq. 4, the default "mean"):
 λ weighs the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)], which is 0 only when no state is
-below ε_th, so the policy cannot buy its support at most states with leaving it at a few. λ never
+below ε_th, so being well inside the support at most states cannot make up for leaving it at a few. λ never
 falls under it: it rises while any sampled state is below ε_th. Both constraints log
 `policy_shortfall` (that mean shortfall) beside `log_behavior` (the batch mean). On hopper-mass at
 the paper's exp(ε_th) = 0.1, without the filter and conservation term, it ended at 92.4 and 52.7
