@@ -193,7 +193,7 @@ def test_every_state_constraint_pulls_back_only_the_states_below_the_threshold(p
 
     (loss, metrics), (free, _) = actor(policy_constraint="every_state", policy_threshold=threshold), actor(policy_reg=False)
     shortfall = np.minimum(log_beta - threshold, 0.0).mean()
-    assert shortfall < 0 and float(metrics["policy_constraint"]) == pytest.approx(shortfall, rel=1e-4)
+    assert shortfall < 0 and float(metrics["policy_shortfall"]) == pytest.approx(shortfall, rel=1e-4)
     assert float(loss - free) == pytest.approx(-0.5 * shortfall, rel=1e-4)
 
     def lam_after(constraint):

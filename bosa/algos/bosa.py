@@ -196,23 +196,24 @@ def critic_loss(params, td3: common.TD3State, batch, target):
     return loss, metrics
 
 
-def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
-    """Supported policy optimization: -Q/mean|Q| - λ·c, c ≥ 0 the support constraint.
+def constraint(config: Config, log_behavior, policy_shortfall):
+    """c ≥ 0 is the support constraint: E[log π̂_β(π(s)|s)] - ε_th for "mean" (the paper's Eq. 4), or
+    the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)] for "every_state" (Eq. 3's "for all s":
+    only states below the threshold are pulled back, and c = 0 only when none is)."""
+    return policy_shortfall if config.policy_constraint == "every_state" else log_behavior - config.policy_threshold
 
-    c = E[log π̂_β(π(s)|s)] - ε_th for `policy_constraint="mean"` (the paper's Eq. 4), or the mean
-    shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)] for "every_state" (Eq. 3's "for all s": only
-    states below the threshold are pulled back, and c = 0 only when none is)."""
+
+def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
+    """Supported policy optimization: -Q/mean|Q| - λ·c (`constraint`)."""
     config = td3.config
     k_drop, k_density = jax.random.split(key)
     pi = td3.pi(params, batch["observations"], k_drop)
     q = td3.q1(td3.critic.params, batch["observations"], pi)
     q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
     log_beta = behavior.elbo(batch["observations"], pi, k_density)
-    shortfall = jnp.minimum(log_beta - config.policy_threshold, 0.0).mean()
-    constraint = shortfall if config.policy_constraint == "every_state" else log_beta.mean() - config.policy_threshold
-    loss = q_term - (lam * constraint if config.policy_reg else 0.0)
-    metrics = {"actor_loss": loss, "log_behavior": log_beta.mean(), "policy_shortfall": shortfall, "policy_constraint": constraint}
-    return loss, metrics
+    metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": jnp.minimum(log_beta - config.policy_threshold, 0.0).mean()}
+    loss = q_term - (lam * constraint(config, **metrics) if config.policy_reg else 0.0)
+    return loss, {"actor_loss": loss, **metrics}
 
 
 def update(state: State, batch, key):
@@ -220,9 +221,9 @@ def update(state: State, batch, key):
     actor = lambda params, td3, batch, key: actor_loss(params, td3, batch, key, state.behavior, state.lam)
     td3, metrics = common.td3_update(state.td3, batch, key, actor, critic_loss)
     # Dual step on λ (min over λ ≥ 0 of λ·c), on the steps where the actor moved.
-    acted = jnp.isfinite(metrics["policy_constraint"])
-    step = config.lam_lr * jnp.nan_to_num(metrics["policy_constraint"])
-    lam = jnp.where(acted & config.policy_reg, jnp.maximum(state.lam - step, 0.0), state.lam)
+    c = constraint(config, metrics["log_behavior"], metrics["policy_shortfall"])
+    step = config.lam_lr * jnp.nan_to_num(c)
+    lam = jnp.where(jnp.isfinite(c) & config.policy_reg, jnp.maximum(state.lam - step, 0.0), state.lam)
     metrics = {**metrics, "lam": lam}
     if uses_filter(config):
         is_source = (batch["domain"] == SOURCE).astype(jnp.float32)
