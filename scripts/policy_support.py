@@ -18,6 +18,7 @@ p = argparse.ArgumentParser()
 p.add_argument("runs", type=Path, nargs="+")
 p.add_argument("--rows", type=int, default=4096, help="random rows (and at most this many first rows)")
 p.add_argument("--samples", type=int, default=16, help="latent samples averaged per ELBO")
+p.add_argument("--threshold", type=float, default=float(np.log(0.1)), help="the share of rows whose ELBO is under this is printed (default the paper's ε_th, log 0.1)")
 a = p.parse_args()
 for run in a.runs:
     _, state, record = train.load_run(run)
@@ -34,5 +35,7 @@ for run in a.runs:
         pi = td3.pi(td3.actor.params, obs)
         lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, jnp.asarray(data.actions[rows])))
         q = float(td3.q1(td3.critic.params, obs, pi).mean())
-        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (10/50/90%: {np.percentile(lb, 10):.2f}/"
-              f"{np.median(lb):.2f}/{np.percentile(lb, 90):.2f}), the data's actions {lb_data.mean():6.2f}, Q(s, pi(s)) {q:.0f}")
+        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: "
+              + "/".join(f"{np.percentile(lb, pct):.2f}" for pct in (1, 10, 50, 90))
+              + f", {(lb < a.threshold).mean():.2%} under {a.threshold:.2f}), the data's actions {lb_data.mean():6.2f}"
+              f" ({(lb_data < a.threshold).mean():.2%} under), Q(s, pi(s)) {q:.0f}")
