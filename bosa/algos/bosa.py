@@ -70,10 +70,12 @@ the behavior's support at the start states, where the batch-mean constraint does
 below ε_th, so being well inside the support at most states cannot make up for leaving it at a few. λ never
 falls under it: it rises while any sampled state is below ε_th. Both constraints log
 `policy_shortfall` (that mean shortfall) beside `log_behavior` (the batch mean). On hopper-mass at
-the paper's exp(ε_th) = 0.1, without the filter and conservation term, it ended at 92.4 and 52.7
-(seeds 1 and 2) where the batch mean ended at 5.1 and 38.6 and SPOT at 79.3 and 78.9. λ rose to
-1.2 and held the batch mean at about -0.3, tighter than "mean" at log 0.5 (docs/validation.md,
-session 18). The default stays "mean" until the full BOSA and walker2d have run with it.
+the paper's exp(ε_th) = 0.1, without the filter and conservation term, it ended at 86.2, 92.4 and 52.7
+(seeds 0-2) where the batch mean ended at 5.1 and 38.6 (seeds 1, 2) and SPOT at 79.9, 79.3 and 78.9.
+λ rose to 1.2 and held the batch mean at about -0.3. "mean" held at that batch mean (ε_th = -0.35,
+seeds 1 and 2 on the same streams) ended at 66.5 and 42.8: it let ~4% of the states under log 0.1,
+every_state 0.1% (docs/validation.md, sessions 18-19). The default stays "mean" until the full BOSA
+and walker2d have run with it.
 """
 
 from __future__ import annotations
