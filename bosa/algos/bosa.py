@@ -76,7 +76,7 @@ the paper's exp(ε_th) = 0.1, without the filter and conservation term, it ended
 seeds 1 and 2 on the same streams) ended at 66.5 and 42.8: it let ~4% of the states under log 0.1,
 every_state 0.1% (docs/validation.md, sessions 18-19). On walker2d's joint-noise mix (seeds 0, 1) it
 stopped the early falls but ended at 19.4 and 25.4 against SPOT's 40.4 and 61.1: 3% of the data's own
-actions are under log 0.1 there, so the shortfall never reaches 0 and λ rose to 11.5 by 200k, still
+actions are under log 0.1 there, so the shortfall never reaches 0 and λ rose to 11.5 and 11.8 by 200k, still
 rising (session 20). So the default stays "mean".
 """
 
