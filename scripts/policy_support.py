@@ -35,7 +35,7 @@ for run in a.runs:
         pi = td3.pi(td3.actor.params, obs)
         lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, jnp.asarray(data.actions[rows])))
         q = float(td3.q1(td3.critic.params, obs, pi).mean())
-        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: "
-              + "/".join(f"{np.percentile(lb, pct):.2f}" for pct in (1, 10, 50, 90))
-              + f", {(lb < a.threshold).mean():.2%} under {a.threshold:.2f}), the data's actions {lb_data.mean():6.2f}"
-              f" ({(lb_data < a.threshold).mean():.2%} under), Q(s, pi(s)) {q:.0f}")
+        quantiles = "/".join(f"{np.percentile(lb, pct):.2f}" for pct in (1, 10, 50, 90))
+        under = lambda elbos: f"{(elbos < a.threshold).mean():.2%} under"
+        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: {quantiles}, {under(lb)} "
+              f"{a.threshold:.2f}), the data's actions {lb_data.mean():6.2f} ({under(lb_data)}), Q(s, pi(s)) {q:.0f}")
