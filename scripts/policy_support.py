@@ -17,7 +17,7 @@ from bosa import train
 p = argparse.ArgumentParser()
 p.add_argument("runs", type=Path, nargs="+")
 p.add_argument("--rows", type=int, default=4096, help="random rows (and at most this many first rows)")
-p.add_argument("--samples", type=int, default=16, help="latent samples averaged per ELBO")
+p.add_argument("--samples", type=int, default=16, help="latent samples averaged per ELBO (1: the one-sample estimate the training constraint takes)")
 p.add_argument("--threshold", type=float, default=float(np.log(0.1)), help="the share of rows whose ELBO is under this is printed (default the paper's ε_th, log 0.1)")
 a = p.parse_args()
 for run in a.runs:
@@ -36,6 +36,6 @@ for run in a.runs:
         lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, jnp.asarray(data.actions[rows])))
         q = float(td3.q1(td3.critic.params, obs, pi).mean())
         quantiles = "/".join(f"{np.percentile(lb, pct):.2f}" for pct in (1, 10, 50, 90))
-        under = lambda elbos: f"{(elbos < a.threshold).mean():.2%} under"
-        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: {quantiles}, {under(lb)} "
-              f"{a.threshold:.2f}), the data's actions {lb_data.mean():6.2f} ({under(lb_data)}), Q(s, pi(s)) {q:.0f}")
+        under = lambda elbos: f"{(elbos < a.threshold).mean():.2%} under {a.threshold:.2f}, shortfall {np.minimum(elbos - a.threshold, 0).mean():.4f}"
+        print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: {quantiles}, {under(lb)}), "
+              f"the data's actions {lb_data.mean():6.2f} ({under(lb_data)}), Q(s, pi(s)) {q:.0f}")

@@ -78,6 +78,14 @@ every_state 0.1% (docs/validation.md, sessions 18-19). On walker2d's joint-noise
 stopped the early falls but ended at 19.4 and 25.4 against SPOT's 40.4 and 61.1: 3% of the data's own
 actions are under log 0.1 there, so the shortfall never reaches 0 and λ rose to 11.5 and 11.8 by 200k, still
 rising (session 20). So the default stays "mean".
+
+`policy_constraint="like_data"` keeps every_state's per-state shortfall but measures it where the
+data's is measured, and asks for no more than the data's: c = shortfall(π(s), dropout off, as
+deployed) - shortfall(a_data) on the same batch and ELBO draw. every_state's bar is one the
+behavior itself fails (on walker2d's mix its own actions' one-sample shortfall is -0.039 and -0.042,
+seeds 0 and 1) and is taken on the dropout policy (-0.06 at 200k, the deployed one -0.016 and -0.020:
+`scripts/policy_support.py --samples 1 --rows 16384`), so its λ cannot settle;
+here λ falls once the deployed policy is no further outside the support than the data.
 """
 
 from __future__ import annotations
@@ -105,7 +113,7 @@ class Config(common.TD3Config):
     lam_init: float = 0.1  # λ_policy: λ's starting value
     lam_lr: float = 1e-3  # dual step size of λ
     policy_threshold: float = math.log(0.5)  # ε_th (outside the paper's grid: module doc)
-    policy_constraint: str = "mean"  # "mean": E[log π̂_β] ≥ ε_th (Eq. 4); "every_state": log π̂_β ≥ ε_th at each state (Eq. 3)
+    policy_constraint: str = "mean"  # "mean": E[log π̂_β] ≥ ε_th (Eq. 4); "every_state": log π̂_β ≥ ε_th at each state (Eq. 3); "like_data": module doc
     # supported value optimization
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
@@ -143,7 +151,7 @@ def uses_filter(config: Config) -> bool:
     return config.filter and not config.value_on_target
 
 
-CONSTRAINTS = ("mean", "every_state")
+CONSTRAINTS = ("mean", "every_state", "like_data")
 
 
 @struct.dataclass
@@ -200,23 +208,37 @@ def critic_loss(params, td3: common.TD3State, batch, target):
     return loss, metrics
 
 
-def constraint(config: Config, log_behavior, policy_shortfall):
-    """c ≥ 0 is the support constraint: E[log π̂_β(π(s)|s)] - ε_th for "mean" (the paper's Eq. 4), or
-    the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)] for "every_state" (Eq. 3's "for all s":
-    only states below the threshold are pulled back, and c = 0 only when none is)."""
-    return policy_shortfall if config.policy_constraint == "every_state" else log_behavior - config.policy_threshold
+def shortfall(log_beta, config: Config):
+    """Mean shortfall under ε_th, E[min(0, log π̂_β - ε_th)]: 0 only when no state is below it."""
+    return jnp.minimum(log_beta - config.policy_threshold, 0.0).mean()
+
+
+def constraint(config: Config, metrics):
+    """c ≥ 0 is the support constraint: E[log π̂_β(π(s)|s)] - ε_th for "mean" (the paper's Eq. 4);
+    the mean shortfall for "every_state" (Eq. 3's "for all s": only states below the threshold are
+    pulled back, and c = 0 only when none is); for "like_data", the deployed policy's mean shortfall
+    minus the data's own actions' on the same batch and ELBO draw (no worse than the behavior)."""
+    if config.policy_constraint == "every_state":
+        return metrics["policy_shortfall"]
+    if config.policy_constraint == "like_data":
+        return metrics["deployed_shortfall"] - metrics["data_shortfall"]
+    return metrics["log_behavior"] - config.policy_threshold
 
 
 def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
     """Supported policy optimization: -Q/mean|Q| - λ·c (`constraint`)."""
     config = td3.config
     k_drop, k_density = jax.random.split(key)
-    pi = td3.pi(params, batch["observations"], k_drop)
-    q = td3.q1(td3.critic.params, batch["observations"], pi)
+    obs = batch["observations"]
+    pi = td3.pi(params, obs, k_drop)
+    q = td3.q1(td3.critic.params, obs, pi)
     q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
-    log_beta = behavior.elbo(batch["observations"], pi, k_density)
-    metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": jnp.minimum(log_beta - config.policy_threshold, 0.0).mean()}
-    loss = q_term - (lam * constraint(config, **metrics) if config.policy_reg else 0.0)
+    log_beta = behavior.elbo(obs, pi, k_density)
+    metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": shortfall(log_beta, config)}
+    if config.policy_constraint == "like_data":  # dropout off, as deployed and as the data's actions are
+        metrics["deployed_shortfall"] = shortfall(behavior.elbo(obs, td3.pi(params, obs), k_density), config)
+        metrics["data_shortfall"] = shortfall(behavior.elbo(obs, batch["actions"], k_density), config)
+    loss = q_term - (lam * constraint(config, metrics) if config.policy_reg else 0.0)
     return loss, {"actor_loss": loss, **metrics}
 
 
@@ -225,7 +247,7 @@ def update(state: State, batch, key):
     actor = lambda params, td3, batch, key: actor_loss(params, td3, batch, key, state.behavior, state.lam)
     td3, metrics = common.td3_update(state.td3, batch, key, actor, critic_loss)
     # Dual step on λ (min over λ ≥ 0 of λ·c), on the steps where the actor moved.
-    c = constraint(config, metrics["log_behavior"], metrics["policy_shortfall"])
+    c = constraint(config, metrics)
     step = config.lam_lr * jnp.nan_to_num(c)
     lam = jnp.where(jnp.isfinite(c) & config.policy_reg, jnp.maximum(state.lam - step, 0.0), state.lam)
     metrics = {**metrics, "lam": lam}
