@@ -85,7 +85,12 @@ deployed) - shortfall(a_data) on the same batch and ELBO draw. every_state's bar
 behavior itself fails (on walker2d's mix its own actions' one-sample shortfall is -0.039 and -0.042,
 seeds 0 and 1) and is taken on the dropout policy (-0.06 at 200k, the deployed one -0.016 and -0.020:
 `scripts/policy_support.py --samples 1 --rows 16384`), so its λ cannot settle;
-here λ falls once the deployed policy is no further outside the support than the data.
+here λ falls once the deployed policy is no further outside the support than the data. On that
+mix (seeds 0, 1, the same behavior CVAE and stream as every_state's runs) λ peaked at 2.17 at 50k
+and fell to 0.49 and 0.63 by 200k; the runs ended at 33.7 and 44.6 (mean of the last 10
+evaluations 35.6 and 42.6) against every_state's 19.4 and 25.4 (22.5, 23.6) and SPOT's 40.4 and
+61.1 (31.4, 39.0). The dropout actor, which the critic bootstraps from, is left unconstrained, and
+early falls came back in the first 90k updates (session 21, docs/validation.md).
 """
 
 from __future__ import annotations
