@@ -208,27 +208,33 @@ def test_every_state_constraint_pulls_back_only_the_states_below_the_threshold(p
         bosa_algo.init(key, None, bosa_algo.Config(policy_constraint="each"))
 
 
-def test_like_data_holds_the_deployed_policy_to_the_datas_own_shortfall(pieces):
-    """policy_constraint="like_data": c is the dropout-free policy's mean shortfall under ε_th minus
-    the data's own actions' on the same batch and ELBO draw, and the dual step moves λ by -lr·c."""
+@pytest.mark.parametrize("deployed", [True, False])
+def test_like_data_holds_the_policy_to_the_datas_own_shortfall(pieces, deployed):
+    """policy_constraint="like_data": c is the policy's mean shortfall under ε_th (the dropout-free
+    policy with constrain_deployed, the training-mode one without) minus the data's own actions'
+    on the same batch and ELBO draw, and the dual step moves λ by -lr·c."""
     state, batch, _ = pieces
     obs, key, lam = batch["observations"], jax.random.PRNGKey(1), jnp.float32(0.5)
-    _, k_density = jax.random.split(key)
+    k_drop, k_density = jax.random.split(key)
     elbo = lambda act: np.asarray(state.behavior.elbo(obs, act, k_density))
-    deployed, data = elbo(state.td3.pi(state.td3.actor.params, obs)), elbo(batch["actions"])
-    threshold = float(np.median(np.concatenate([deployed, data])))
-    expected = np.minimum(deployed - threshold, 0.0).mean() - np.minimum(data - threshold, 0.0).mean()
-    td3 = state.td3.replace(config=dataclasses.replace(state.td3.config, policy_constraint="like_data", policy_threshold=threshold))
-    free_td3 = td3.replace(config=dataclasses.replace(td3.config, policy_reg=False))
-    loss, metrics = bosa_algo.actor_loss(td3.actor.params, td3, batch, key, state.behavior, lam)
-    free, _ = bosa_algo.actor_loss(td3.actor.params, free_td3, batch, key, state.behavior, lam)
+    params = state.td3.actor.params
+    policy = elbo(state.td3.pi(params, obs) if deployed else state.td3.pi(params, obs, k_drop))
+    data = elbo(batch["actions"])
+    threshold = float(np.median(np.concatenate([policy, data])))
+    expected = np.minimum(policy - threshold, 0.0).mean() - np.minimum(data - threshold, 0.0).mean()
+    config = dataclasses.replace(state.td3.config, policy_constraint="like_data", policy_threshold=threshold, constrain_deployed=deployed)
+    td3 = state.td3.replace(config=config)
+    free_td3 = td3.replace(config=dataclasses.replace(config, policy_reg=False))
+    loss, metrics = bosa_algo.actor_loss(params, td3, batch, key, state.behavior, lam)
+    free, _ = bosa_algo.actor_loss(params, free_td3, batch, key, state.behavior, lam)
     assert abs(expected) > 1e-3
-    assert float(metrics["deployed_shortfall"] - metrics["data_shortfall"]) == pytest.approx(expected, rel=1e-4)
+    assert ("deployed_shortfall" in metrics) == deployed
+    assert float(bosa_algo.constraint(config, metrics)) == pytest.approx(expected, rel=1e-4)
     assert float(loss - free) == pytest.approx(-0.5 * expected, rel=1e-4)
     moved = state.replace(td3=td3, lam=lam)
     for step in range(2):  # the second step updates the actor (policy delay 2)
         moved, logged = jax.jit(bosa_algo.update)(moved, batch, jax.random.PRNGKey(10 + step))
-    c = float(logged["deployed_shortfall"] - logged["data_shortfall"])
+    c = float(bosa_algo.constraint(config, logged))
     assert c != 0 and float(moved.lam) == pytest.approx(0.5 - td3.config.lam_lr * c, rel=1e-5)
 
 

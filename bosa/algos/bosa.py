@@ -79,9 +79,11 @@ stopped the early falls but ended at 19.4 and 25.4 against SPOT's 40.4 and 61.1:
 actions are under log 0.1 there, so the shortfall never reaches 0 and λ rose to 11.5 and 11.8 by 200k, still
 rising (session 20). So the default stays "mean".
 
-`policy_constraint="like_data"` keeps every_state's per-state shortfall but measures it where the
-data's is measured, and asks for no more than the data's: c = shortfall(π(s), dropout off, as
-deployed) - shortfall(a_data) on the same batch and ELBO draw. every_state's bar is one the
+`policy_constraint="like_data"` keeps every_state's per-state shortfall but asks for no more than
+the data's: c = shortfall(π(s)) - shortfall(a_data) on the same batch and ELBO draw.
+`constrain_deployed=True` takes π(s) with dropout off, as deployed and as the data's actions are
+(the Q term keeps the training-mode actor either way); the two are separate flags so that the bar
+and the actor can be tried apart. Session 21 ran both together. every_state's bar is one the
 behavior itself fails (on walker2d's mix its own actions' one-sample shortfall is -0.039 and -0.042,
 seeds 0 and 1) and is taken on the dropout policy (-0.06 at 200k, the deployed one -0.016 and -0.020:
 `scripts/policy_support.py --samples 1 --rows 16384`), so its λ cannot settle;
@@ -119,6 +121,7 @@ class Config(common.TD3Config):
     lam_lr: float = 1e-3  # dual step size of λ
     policy_threshold: float = math.log(0.5)  # ε_th (outside the paper's grid: module doc)
     policy_constraint: str = "mean"  # "mean": E[log π̂_β] ≥ ε_th (Eq. 4); "every_state": log π̂_β ≥ ε_th at each state (Eq. 3); "like_data": module doc
+    constrain_deployed: bool = False  # the constraint on π with dropout off (as deployed), not the training-mode π: module doc
     # supported value optimization
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
@@ -221,13 +224,15 @@ def shortfall(log_beta, config: Config):
 def constraint(config: Config, metrics):
     """c ≥ 0 is the support constraint: E[log π̂_β(π(s)|s)] - ε_th for "mean" (the paper's Eq. 4);
     the mean shortfall for "every_state" (Eq. 3's "for all s": only states below the threshold are
-    pulled back, and c = 0 only when none is); for "like_data", the deployed policy's mean shortfall
-    minus the data's own actions' on the same batch and ELBO draw (no worse than the behavior)."""
+    pulled back, and c = 0 only when none is); for "like_data", the policy's mean shortfall minus
+    the data's own actions' on the same batch and ELBO draw (no worse than the behavior). π is the
+    training-mode actor's, or the deployed one's with `constrain_deployed`."""
+    policy = "deployed_" if config.constrain_deployed else "policy_"
     if config.policy_constraint == "every_state":
-        return metrics["policy_shortfall"]
+        return metrics[policy + "shortfall"]
     if config.policy_constraint == "like_data":
-        return metrics["deployed_shortfall"] - metrics["data_shortfall"]
-    return metrics["log_behavior"] - config.policy_threshold
+        return metrics[policy + "shortfall"] - metrics["data_shortfall"]
+    return metrics["deployed_log_behavior" if config.constrain_deployed else "log_behavior"] - config.policy_threshold
 
 
 def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
@@ -240,8 +245,10 @@ def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density,
     q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
     log_beta = behavior.elbo(obs, pi, k_density)
     metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": shortfall(log_beta, config)}
-    if config.policy_constraint == "like_data":  # dropout off, as deployed and as the data's actions are
-        metrics["deployed_shortfall"] = shortfall(behavior.elbo(obs, td3.pi(params, obs), k_density), config)
+    if config.constrain_deployed:  # dropout off, as deployed and as the data's actions are
+        log_deployed = behavior.elbo(obs, td3.pi(params, obs), k_density)
+        metrics |= {"deployed_log_behavior": log_deployed.mean(), "deployed_shortfall": shortfall(log_deployed, config)}
+    if config.policy_constraint == "like_data":
         metrics["data_shortfall"] = shortfall(behavior.elbo(obs, batch["actions"], k_density), config)
     loss = q_term - (lam * constraint(config, metrics) if config.policy_reg else 0.0)
     return loss, {"actor_loss": loss, **metrics}
