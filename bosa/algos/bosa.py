@@ -230,12 +230,12 @@ def constraint(config: Config, metrics):
     pulled back, and c = 0 only when none is); for "like_data", the policy's mean shortfall minus
     the data's own actions' on the same batch and ELBO draw (no worse than the behavior). π is the
     training-mode actor's, or the deployed one's with `constrain_deployed`."""
-    policy = "deployed_" if config.constrain_deployed else "policy_"
+    log_beta, short = ("deployed_log_behavior", "deployed_shortfall") if config.constrain_deployed else ("log_behavior", "policy_shortfall")
     if config.policy_constraint == "every_state":
-        return metrics[policy + "shortfall"]
+        return metrics[short]
     if config.policy_constraint == "like_data":
-        return metrics[policy + "shortfall"] - metrics["data_shortfall"]
-    return metrics["deployed_log_behavior" if config.constrain_deployed else "log_behavior"] - config.policy_threshold
+        return metrics[short] - metrics["data_shortfall"]
+    return metrics[log_beta] - config.policy_threshold
 
 
 def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density, lam):
