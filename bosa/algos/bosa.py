@@ -91,7 +91,8 @@ here λ falls once the deployed policy is no further outside the support than th
 mix (seeds 0, 1, the same behavior CVAE and stream as every_state's runs) λ peaked at 2.17 at 50k
 and fell to 0.49 and 0.63 by 200k; the runs ended at 33.7 and 44.6 (mean of the last 10
 evaluations 35.6 and 42.6) against every_state's 19.4 and 25.4 (22.5, 23.6) and SPOT's 40.4 and
-61.1 (31.4, 39.0). The dropout actor, which the critic bootstraps from, is left unconstrained, and
+61.1 (31.4, 39.0); seed 2 (session 23, SPOT's stream) 43.9 (44.4) against SPOT's 26.9 (37.1).
+The dropout actor, which the critic bootstraps from, is left unconstrained, and
 early falls came back in the first 90k updates (session 21, docs/validation.md). Apart (seed 0, the same
 CVAE and stream): the data's bar on the training-mode actor ended at 21.6 (last 10: 23.7), every_state
 on the deployed actor at 34.4 (28.8); neither let λ settle (7.1 and 4.9 at 200k, rising). The actor
