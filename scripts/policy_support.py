@@ -1,7 +1,7 @@
 """Where a SPOT or BOSA policy leaves the behavior's support: the behavior CVAE's ELBO of the
 policy's action (the per-state term that BOSA's constraint and SPOT's penalty average over a batch)
 on random D_mix rows and on the trajectories' first rows, next to the data's own actions, and
-Q(s, pi(s)) there. The start states are a fraction of a percent of the rows, so a batch mean can
+Q(s, pi(s)) and Q(s, a_data) there (a critic inflated only at the policy's actions, or at the data's too). The start states are a fraction of a percent of the rows, so a batch mean can
 hold while the policy is far outside the support exactly where every episode begins.
   python scripts/policy_support.py RUN_DIR... [--rows N]"""
 
@@ -33,9 +33,10 @@ for run in a.runs:
     for name, rows in (("random rows", rng.choice(len(data), a.rows, replace=False)), ("first rows", rng.permutation(starts)[: a.rows])):
         obs = jnp.asarray(data.observations[rows])
         pi = td3.pi(td3.actor.params, obs)
-        lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, jnp.asarray(data.actions[rows])))
-        q = float(td3.q1(td3.critic.params, obs, pi).mean())
+        actions = jnp.asarray(data.actions[rows])
+        lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, actions))
+        q, q_data = (float(td3.q1(td3.critic.params, obs, act).mean()) for act in (pi, actions))
         quantiles = "/".join(f"{np.percentile(lb, pct):.2f}" for pct in (1, 10, 50, 90))
         under = lambda elbos: f"{(elbos < a.threshold).mean():.2%} under {a.threshold:.2f}, shortfall {np.minimum(elbos - a.threshold, 0).mean():.4f}"
         print(f"  {name:11} ({len(rows)}): policy ELBO mean {lb.mean():6.2f} (1/10/50/90%: {quantiles}, {under(lb)}), "
-              f"the data's actions {lb_data.mean():6.2f} ({under(lb_data)}), Q(s, pi(s)) {q:.0f}")
+              f"the data's actions {lb_data.mean():6.2f} ({under(lb_data)}), Q(s, pi(s)) {q:.0f}, Q(s, a) {q_data:.0f}")
