@@ -1,8 +1,9 @@
 """Where a SPOT or BOSA policy leaves the behavior's support: the behavior CVAE's ELBO of the
 policy's action (the per-state term that BOSA's constraint and SPOT's penalty average over a batch)
 on random D_mix rows and on the trajectories' first rows, next to the data's own actions, and
-Q(s, pi(s)) and Q(s, a_data) there (a critic inflated only at the policy's actions, or at the data's too). The start states are a fraction of a percent of the rows, so a batch mean can
-hold while the policy is far outside the support exactly where every episode begins.
+Q(s, pi(s)) and Q(s, a_data) there (whether a critic is inflated at the policy's actions only, or at
+the data's too). The start states are a fraction of a percent of the rows, so a batch mean can hold
+while the policy is far outside the support exactly where every episode begins.
   python scripts/policy_support.py RUN_DIR... [--rows N]"""
 
 import argparse

@@ -87,16 +87,11 @@ and the actor can be tried apart. Session 21 ran both together. every_state's ba
 behavior itself fails (on walker2d's mix its own actions' one-sample shortfall is -0.039 and -0.042,
 seeds 0 and 1) and is taken on the dropout policy (-0.06 at 200k, the deployed one -0.016 and -0.020:
 `scripts/policy_support.py --samples 1 --rows 16384`), so its λ cannot settle;
-here λ falls once the deployed policy is no further outside the support than the data. On that
-mix (seeds 0, 1, the same behavior CVAE and stream as every_state's runs) λ peaked at 2.17 at 50k
-and fell to 0.49 and 0.63 by 200k; the runs ended at 33.7 and 44.6 (mean of the last 10
-evaluations 35.6 and 42.6) against every_state's 19.4 and 25.4 (22.5, 23.6) and SPOT's 40.4 and
-61.1 (31.4, 39.0); seed 2 (session 23, SPOT's stream) 43.9 (44.4) against SPOT's 26.9 (37.1).
-The dropout actor, which the critic bootstraps from, is left unconstrained, and
-early falls came back in the first 90k updates (session 21, docs/validation.md). Apart (seed 0, the same
-CVAE and stream): the data's bar on the training-mode actor ended at 21.6 (last 10: 23.7), every_state
-on the deployed actor at 34.4 (28.8); neither let λ settle (7.1 and 4.9 at 200k, rising). The actor
-sets where the policy sits, and λ settles only with both halves (session 22).
+here λ falls once the deployed policy is no further outside the support than the data. On
+walker2d's mix with both flags (seeds 0-2) λ peaked at ~2.1 and fell; the runs ended at 40.7 ± 5.0
+(mean of the last 10 evaluations 40.9 ± 3.8) against SPOT's 42.8 ± 14.1 (35.8 ± 3.2) on the same
+streams. Apart, on seed 0, neither half let λ settle; the actor sets where the policy sits (sessions
+21-23, docs/validation.md, which holds the per-seed numbers).
 """
 
 from __future__ import annotations
