@@ -37,7 +37,10 @@ def test_td3_updates_actor_and_targets_every_policy_delay_steps(hopper_data):
     assert np.isnan(m1["actor_loss"]) and np.isfinite(m1["critic_loss"])
     s2, m2 = update(s1, batch, jax.random.PRNGKey(2))
     assert not same(s2.actor.params, s1.actor.params) and not same(s2.critic_target, s1.critic_target)
-    assert np.isfinite(m2["actor_loss"])
+    assert np.isfinite(m2["actor_loss"]) and np.isnan(m1["q_policy"])
+    # q_policy: Q1 after this step's critic update at the actor's actions before its own
+    pi = s1.pi(s1.actor.params, batch["observations"])  # TD3+BC's actor has no dropout
+    np.testing.assert_allclose(m2["q_policy"], s2.q1(s2.critic.params, batch["observations"], pi).mean(), rtol=1e-5)
     # targets moved by an EMA with rate tau toward the online critic
     t0, t2, online = (jax.tree.leaves(x)[0] for x in (state.critic_target, s2.critic_target, s2.critic.params))
     np.testing.assert_allclose(t2, (1 - config.tau) * t0 + config.tau * online, rtol=1e-5, atol=1e-7)

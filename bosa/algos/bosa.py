@@ -243,7 +243,7 @@ def actor_loss(params, td3: common.TD3State, batch, key, behavior: nets.Density,
     q = td3.q1(td3.critic.params, obs, pi)
     q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
     log_beta = behavior.elbo(obs, pi, k_density)
-    metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": shortfall(log_beta, config)}
+    metrics = {"log_behavior": log_beta.mean(), "policy_shortfall": shortfall(log_beta, config), "q_policy": q.mean()}
     if config.constrain_deployed:  # dropout off, as deployed and as the data's actions are
         log_deployed = behavior.elbo(obs, td3.pi(params, obs), k_density)
         metrics |= {"deployed_log_behavior": log_deployed.mean(), "deployed_shortfall": shortfall(log_deployed, config)}

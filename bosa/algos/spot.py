@@ -83,7 +83,7 @@ def update(state: State, batch, key):
         q_term = -q.mean() / jax.lax.stop_gradient(abs(q).mean())
         penalty = neg_log_behavior(state.behavior, batch["observations"], pi, k_density, config).mean()
         loss = q_term + config.lam * penalty
-        return loss, {"actor_loss": loss, "neg_log_beta": penalty}
+        return loss, {"actor_loss": loss, "neg_log_beta": penalty, "q_policy": q.mean()}
 
     td3, metrics = common.td3_update(state.td3, batch, key, actor_loss)
     return state.replace(td3=td3), metrics
