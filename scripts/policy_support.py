@@ -4,7 +4,8 @@ on random D_mix rows and on the trajectories' first rows, next to the data's own
 Q(s, pi(s)) and Q(s, a_data) there (whether a critic is inflated at the policy's actions only, or at
 the data's too). The start states are a fraction of a percent of the rows, so a batch mean can hold
 while the policy is far outside the support exactly where every episode begins.
-  python scripts/policy_support.py RUN_DIR... [--rows N]"""
+`--train-mode` measures the actor with dropout on, as the actor loss and the TD target see it.
+  python scripts/policy_support.py RUN_DIR... [--rows N] [--train-mode]"""
 
 import argparse
 from pathlib import Path
@@ -20,6 +21,7 @@ p.add_argument("runs", type=Path, nargs="+")
 p.add_argument("--rows", type=int, default=4096, help="random rows (and at most this many first rows)")
 p.add_argument("--samples", type=int, default=16, help="latent samples averaged per ELBO (1: the one-sample estimate the training constraint takes)")
 p.add_argument("--threshold", type=float, default=float(np.log(0.1)), help="the share of rows whose ELBO is under this is printed (default the paper's ε_th, log 0.1)")
+p.add_argument("--train-mode", action="store_true", help="the actor with dropout on (one draw per row), as training sees it")
 a = p.parse_args()
 for run in a.runs:
     _, state, record = train.load_run(run)
@@ -30,10 +32,10 @@ for run in a.runs:
     rng = np.random.default_rng(0)
     keys = jax.random.split(jax.random.PRNGKey(0), a.samples)
     elbo = jax.jit(lambda o, act: jax.vmap(lambda k: behavior.elbo(o, act, k))(keys).mean(0))
-    print(f"{run} (step {record['step']})")
+    print(f"{run} (step {record['step']}{', actor in training mode' if a.train_mode else ''})")
     for name, rows in (("random rows", rng.choice(len(data), a.rows, replace=False)), ("first rows", rng.permutation(starts)[: a.rows])):
         obs = jnp.asarray(data.observations[rows])
-        pi = td3.pi(td3.actor.params, obs)
+        pi = td3.pi(td3.actor.params, obs, jax.random.PRNGKey(1) if a.train_mode else None)
         actions = jnp.asarray(data.actions[rows])
         lb, lb_data = np.asarray(elbo(obs, pi)), np.asarray(elbo(obs, actions))
         q, q_data = (float(td3.q1(td3.critic.params, obs, act).mean()) for act in (pi, actions))
