@@ -34,10 +34,10 @@ def test_td3_updates_actor_and_targets_every_policy_delay_steps(hopper_data):
     s1, m1 = update(state, batch, jax.random.PRNGKey(1))
     assert not same(s1.critic.params, state.critic.params)
     assert same(s1.actor.params, state.actor.params) and same(s1.critic_target, state.critic_target)
-    assert np.isnan(m1["actor_loss"]) and np.isfinite(m1["critic_loss"])
+    assert np.isnan(m1["actor_loss"]) and np.isnan(m1["q_policy"]) and np.isfinite(m1["critic_loss"])
     s2, m2 = update(s1, batch, jax.random.PRNGKey(2))
     assert not same(s2.actor.params, s1.actor.params) and not same(s2.critic_target, s1.critic_target)
-    assert np.isfinite(m2["actor_loss"]) and np.isnan(m1["q_policy"])
+    assert np.isfinite(m2["actor_loss"])
     # q_policy: Q1 after this step's critic update at the actor's actions before its own
     pi = s1.pi(s1.actor.params, batch["observations"])  # TD3+BC's actor has no dropout
     np.testing.assert_allclose(m2["q_policy"], s2.q1(s2.critic.params, batch["observations"], pi).mean(), rtol=1e-5)

@@ -29,7 +29,8 @@ def actor_loss(params, state: common.TD3State, batch, key):
     q = state.q1(state.critic.params, batch["observations"], pi)
     lmbda = jax.lax.stop_gradient(state.config.alpha / abs(q).mean())
     bc = ((pi - batch["actions"]) ** 2).mean()
-    return -lmbda * q.mean() + bc, {"actor_loss": -lmbda * q.mean() + bc, "bc_loss": bc, "q_policy": q.mean()}
+    loss = -lmbda * q.mean() + bc
+    return loss, {"actor_loss": loss, "bc_loss": bc, "q_policy": q.mean()}
 
 
 def update(state: common.TD3State, batch, key):
