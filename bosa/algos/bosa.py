@@ -20,78 +20,38 @@ The paper's grid (appendix, "Hyper-parameters of our BOSA training"): λ_policy 
 λ_transition ∈ {0.1, 0.01, 0.05, 0.5, 0.12, 0.15, 0.2}; exp(ε_th), exp(ε'_th) ∈ {0.01, 0.1,
 0.08, 0.2}; ensemble size ∈ {5, 1}. λ_transition has no counterpart in the paper's equations:
 here it weights the filtered TD term on source rows (default 1, i.e. the equation as written).
-Our defaults: λ_policy = 0.1 as λ's initial value, exp(ε_th) = 0.5 (outside the grid, below),
-exp(ε'_th) = 0.2 (the strictest; on hopper-mass it keeps 96.8% of the source rows and every
-target row, the looser 0.1 and 0.01 keep 97.6% and 98.5%; among what it drops are 81% of the
-source's terminal rows, the heavier hopper's falls: docs/validation.md; on walker2d's joint-noise
-source, with a 20k-step ensemble, it drops 31% of the rows and 99.5% of the falls, and on seeds 0
-and 1 the critics diverged where the same runs without the filter did not),
-ensemble 5, w_cons = 0.1 (from the paper's {0, 0.1, 0.01}). The filter's log-likelihood is in
+Our defaults: λ_policy = 0.1 as λ's initial value, exp(ε'_th) = 0.2 (the grid's strictest),
+ensemble 5, w_cons = 0.1, and exp(ε_th) = 0.5, outside the grid: in our units (below) the grid's
+thresholds let the dual step take the policy 4 to 10 times further from the behavior's modes than
+SPOT's penalty keeps it, and on hopper-mass every run at 0.1 failed (docs/validation.md). The paper
+does not say in which units its log π̂_β is taken. The filter's log-likelihood is in
 normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
 
 Units, for comparing with SPOT: with β = kl_weight = 0.5 and a latent of 2·d (d = dim a),
 elbo = -4d · loss + 0.12d, where `loss` (MSE + β·KL, per-dim means) is SPOT's penalty. So a fixed
 λ here weighs the constraint 4d times (12× on hopper) as much as SPOT's λ does, and the threshold
-log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. In the short demo the dual step
-drives λ from 0.1 to ~0.01 within a few hundred actor steps and E[log π̂_β] settles at ε_th, while
-SPOT with λ = 0.1 sits at loss ≈ 0.07: the constraint at exp(ε_th) = 0.1 is looser than SPOT's
-penalty. `lam_lr=0` keeps λ at λ_policy (`sweeps/ablate-bosa.toml` runs it as `fixed-lambda`).
-Why exp(ε_th) = 0.5, measured on hopper-mass, 200k updates (docs/validation.md): in our units the
-grid's thresholds (SPOT losses of 0.16 to 0.41 on hopper) sit 4 to 10 times further from the
-behavior's modes than SPOT's penalty keeps its policy (loss ≈ 0.04), and the dual step lets the
-policy go there. At exp(ε_th) = 0.1 (the default up to session 10) every run failed: seed 0
-ended at 9.4, and on seeds 1 and 2 the Lagrangian alone (filter=false, conservation=false), which
-differs from SPOT only in its policy term on SPOT's own random stream, ended at 5.1 and 38.6
-where SPOT scored 79.3 and 78.9; 0.2 diverged on seed 0 (6.4). At 0.5 the critics stayed at
-Q ≈ 300 on both seeds tried, ending at 41.2 (seed 0, full BOSA) and 61.7 (seed 1, the Lagrangian
-alone; last-3 76.5 against SPOT's 57.2). The paper does not say in which units its log π̂_β is
-taken. `lam_lr=0, lam_init=0.008333` is SPOT's fixed penalty instead (its λ / (4·dim A) on
-hopper and walker2d; 74.5 on seed 0 with BOSA's value side).
+log 0.1 = -2.3 corresponds to SPOT's loss ≈ 0.22 on hopper. `lam_lr=0` keeps λ at λ_policy;
+`lam_lr=0, lam_init=0.008333` is SPOT's fixed penalty (its λ / (4·dim A) on hopper and walker2d).
 
 Ablations (the paper's appendix), each removing exactly one term:
 `policy_reg=False` (no λ term), `filter=False` (TD on every D_mix row), `conservation=False`
 (no w_cons term), `value_on_target=True` (TD on D_target rows only, no filter). The two that
-drop the filter (`filter=False`, `value_on_target=True`) also skip fitting the transition
-ensemble, which nothing else reads.
+drop the filter also skip fitting the transition ensemble, which nothing else reads.
 
-`keep_falls=K` is not the paper's objective: the last K rows of every source trajectory that
-ends in a fall (a terminal) pass the filter whatever the ensemble says. On walker2d's joint-noise
-source the filter cuts 99.5% of the falls and 95-99% of the 20 rows before them: the target model
-has seen few falls (177 in the 10% target) and finds the source's implausible, so the critic never
-learns from the source what falling costs. At K = 21 (the rows within 20 steps of a fall) no run
-diverged where the filter as written did (seeds 0 and 1 at ε'_th = log 0.2, seed 0 at log 0.01);
-seed 1 ended at 57.9 instead of -0.1. The policies still fall early in many evaluations, having left
-the behavior's support at the start states, where the batch-mean constraint does not bind
-(docs/validation.md, sessions 16-17).
-
-`policy_constraint="every_state"` puts the policy constraint at every state, as the paper's Eq. 3
-((s, π(s)) ∈ D_mix for all s) asks, instead of on the batch mean (its Eq. 4, the default "mean"):
-λ weighs the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)], which is 0 only when no state is
-below ε_th, so being well inside the support at most states cannot make up for leaving it at a few. λ never
-falls under it: it rises while any sampled state is below ε_th. Both constraints log
-`policy_shortfall` (that mean shortfall) beside `log_behavior` (the batch mean). On hopper-mass at
-the paper's exp(ε_th) = 0.1, without the filter and conservation term, it ended at 86.2, 92.4 and 52.7
-(seeds 0-2) where the batch mean ended at 5.1 and 38.6 (seeds 1, 2) and SPOT at 79.9, 79.3 and 78.9.
-λ rose to 1.2 and held the batch mean at about -0.3. "mean" held at that batch mean (ε_th = -0.35,
-seeds 1 and 2 on the same streams) ended at 66.5 and 42.8: it let ~4% of the states under log 0.1,
-every_state 0.1% (docs/validation.md, sessions 18-19). On walker2d's joint-noise mix (seeds 0, 1) it
-stopped the early falls but ended at 19.4 and 25.4 against SPOT's 40.4 and 61.1: 3% of the data's own
-actions are under log 0.1 there, so the shortfall never reaches 0 and λ rose to 11.5 and 11.8 by 200k, still
-rising (session 20). So the default stays "mean".
-
-`policy_constraint="like_data"` keeps every_state's per-state shortfall but asks for no more than
-the data's: c = shortfall(π(s)) - shortfall(a_data) on the same batch and ELBO draw.
-`constrain_deployed=True` takes π(s) with dropout off, as deployed and as the data's actions are
-(the Q term keeps the training-mode actor either way); the two are separate flags so that the bar
-and the actor can be tried apart. Session 21 ran both together. every_state's bar is one the
-behavior itself fails (on walker2d's mix its own actions' one-sample shortfall is -0.039 and -0.042,
-seeds 0 and 1) and is taken on the dropout policy (-0.06 at 200k, the deployed one -0.016 and -0.020:
-`scripts/policy_support.py --samples 1 --rows 16384`), so its λ cannot settle;
-here λ falls once the deployed policy is no further outside the support than the data. On
-walker2d's mix with both flags (seeds 0-2) λ peaked at ~2.1 and fell; the runs ended at 40.7 ± 5.0
-(mean of the last 10 evaluations 40.9 ± 3.8) against SPOT's 42.8 ± 14.1 (35.8 ± 3.2) on the same
-streams. Apart, on seed 0, neither half let λ settle; the actor sets where the policy sits (sessions
-21-23, docs/validation.md, which holds the per-seed numbers).
+Options that are not the paper's objective, each built to test a failure the validation found
+(docs/validation.md holds the runs; none yet matches SPOT on the mix on both of its tasks):
+- `keep_falls=K`: the last K rows of every source trajectory that ends in a fall pass the filter.
+  On walker2d's joint-noise source the filter cuts 99.5% of the falls, so the critic never learns
+  from the source what falling costs.
+- `policy_constraint="every_state"`: the constraint at every state, as the paper's Eq. 3
+  ((s, π(s)) ∈ D_mix for all s) asks, instead of on the batch mean (its Eq. 4, the default
+  "mean"): λ weighs the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)], 0 only when no state is
+  below ε_th, so support at most states cannot make up for leaving it at a few. Where the data's
+  own actions fail ε_th at some states (3% on walker2d's mix at log 0.1) λ never stops rising.
+- `policy_constraint="like_data"`: every_state's shortfall minus the data's own actions' on the
+  same batch and ELBO draw, a bar the behavior meets.
+- `constrain_deployed=True`: the constraint on π with dropout off, as deployed and as the data's
+  actions are (the Q term keeps the training-mode actor either way).
 """
 
 from __future__ import annotations
