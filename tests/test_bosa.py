@@ -255,6 +255,17 @@ def test_keep_falls_passes_exactly_the_rows_just_before_a_fall(pieces):
     assert (base[near] == 0).sum() == 9  # cut source rows 0, 1 or 2 steps before a fall
 
 
+def test_filter_target_false_passes_every_target_row_and_leaves_the_source_to_the_filter(pieces):
+    _, batch, _ = pieces
+    batch = {**batch, "transition_logp": batch["transition_logp"].at[:5].set(-5.0)}  # 5 target rows cut
+    config = bosa_algo.Config()
+    base = np.asarray(bosa_algo.td_weights(batch, config))
+    passed = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, filter_target=False)))
+    source = np.asarray(batch["domain"]) == 1
+    assert (base[~source] == 0).sum() == 5 and np.all(passed[~source] == 1)
+    np.testing.assert_array_equal(passed[source], base[source])
+
+
 def test_keep_falls_reaches_the_batches_of_a_run(mix, tmp_path):
     """`bosa.columns` gives every batch `steps_before_fall`: with a filter that cuts every row,
     what passes is the source's falls (a third of the rows, each its own trajectory, fall in

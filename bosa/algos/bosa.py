@@ -50,6 +50,9 @@ Options that are not the paper's objective, each built to test a failure the val
   own actions fail ε_th at some states (3% on walker2d's mix at log 0.1) λ never stops rising.
 - `policy_constraint="like_data"`: every_state's shortfall minus the data's own actions' on the
   same batch and ELBO draw, a bar the behavior meets.
+- `filter_target=False`: target rows pass whatever the ensemble says. They come from the target
+  dynamics by construction, so the filter can only be wrong there; a short ensemble cuts 1.5% of
+  walker2d's target rows and 29 of its 177 falls (seed 0), where SPEC's 10⁵-step one cuts 0.1% and 5.
 - `constrain_deployed=True`: the constraint on π with dropout off, as deployed and as the data's
   actions are (the Q term keeps the training-mode actor either way).
 """
@@ -86,6 +89,7 @@ class Config(common.TD3Config):
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
     conservation_weight: float = 0.1  # w_cons
     keep_falls: int = 0  # a source fall's last this-many rows pass the filter (0: the paper's filter; module doc)
+    filter_target: bool = True  # the filter judges target rows too (the paper's D_mix); False: they always pass (module doc)
     ensemble: int = 5
     filter_samples: int = 10  # L importance samples per row for the filter
     filter_chunk: int = 0  # rows per step of the one-time filter; 0: `transition_filter.auto_filter_chunk()`
@@ -145,8 +149,11 @@ def columns(config: Config, data) -> dict:
 
 
 def passes_filter(batch, config: Config):
-    """1[transition_logp > ε'_th], or a source row at most `keep_falls - 1` steps before a fall."""
+    """1[transition_logp > ε'_th], or a source row at most `keep_falls - 1` steps before a fall,
+    or (with `filter_target=False`) a target row."""
     passed = batch["transition_logp"] > config.filter_threshold
+    if not config.filter_target:
+        passed |= batch["domain"] == TARGET
     if config.keep_falls:
         to_fall = batch["steps_before_fall"]
         passed |= (batch["domain"] == SOURCE) & (to_fall >= 0) & (to_fall < config.keep_falls)
