@@ -1,5 +1,5 @@
-"""Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows, and how near
-the source's falls (trajectories that end in a terminal) its cuts lie. Source rows follow the
+"""Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows (the target's
+too), and how near the source's falls (trajectories that end in a terminal) its cuts lie. Source rows follow the
 target rows in D_mix (`bosa.train`), so the run's `columns-transition.npz` lines up with the
 source dataset after `n_target` rows.
   python scripts/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
@@ -18,7 +18,8 @@ p.add_argument("run", type=Path)
 p.add_argument("source")
 p.add_argument("--threshold", type=float, default=math.log(0.2), help="ε'_th (default: bosa's log 0.2)")
 a = p.parse_args()
-n_target = json.loads((a.run / "config.json").read_text())["data"]["n_target"]
+d = json.loads((a.run / "config.json").read_text())["data"]
+n_target = d["n_target"]
 logp = np.load(a.run / "columns-transition.npz")["transition_logp"]
 src = load_dataset(a.source)
 cut, target_cut = logp[n_target:] < a.threshold, logp[:n_target] < a.threshold
@@ -27,6 +28,8 @@ to_fall = src.steps_before_fall()
 falls = to_fall >= 0
 print(f"pass: target {1 - target_cut.mean():.3f}, source {1 - cut.mean():.3f} ({cut.sum()} source rows cut)")
 print(f"terminal rows cut: {(cut & term).sum()} of {term.sum()} ({cut[term].mean():.1%})")
+target_term = load_dataset(d["target"]).subset(d["target_fraction"], seed=d["subset_seed"]).terminals
+print(f"target terminal rows cut: {(target_cut & target_term).sum()} of {target_term.sum()}")
 for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
     m = falls & (to_fall >= lo) & (to_fall <= hi)
     print(f"rows {lo}-{hi if hi < len(cut) else 'more'} steps before a fall: {m.sum():7d}, {cut[m].mean():.1%} cut")
