@@ -1,7 +1,7 @@
 """Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows (the target's
-too), and how near the source's falls (trajectories that end in a terminal) its cuts lie. Source rows follow the
-target rows in D_mix (`bosa.train`), so the run's `columns-transition.npz` lines up with the
-source dataset after `n_target` rows.
+too), and how near the source's falls (trajectories that end in a terminal) its cuts lie.
+Source rows follow the target rows in D_mix (`bosa.train`), so the run's
+`columns-transition.npz` lines up with the source dataset after `n_target` rows.
   python scripts/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
 
 import argparse

@@ -23,7 +23,7 @@ here it weights the filtered TD term on source rows (default 1, i.e. the equatio
 Our defaults: λ_policy = 0.1 as λ's initial value, exp(ε'_th) = 0.2 (the grid's strictest),
 ensemble 5, w_cons = 0.1, and exp(ε_th) = 0.5, outside the grid: in our units (below) the grid's
 thresholds let the dual step take the policy 4 to 10 times further from the behavior's modes than
-SPOT's penalty keeps it, and on hopper-mass every run at 0.1 failed (docs/validation.md). The paper
+SPOT's penalty keeps it, and on hopper-mass every batch-mean run at 0.1 failed (docs/validation.md). The paper
 does not say in which units its log π̂_β is taken. The filter's log-likelihood is in
 normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
 
@@ -48,11 +48,12 @@ Options that are not the paper's objective, each built to test a failure the val
   "mean"): λ weighs the mean shortfall E[min(0, log π̂_β(π(s)|s) - ε_th)], 0 only when no state is
   below ε_th, so support at most states cannot make up for leaving it at a few. Where the data's
   own actions fail ε_th at some states (3% on walker2d's mix at log 0.1) λ never stops rising.
+  Every constraint logs `policy_shortfall` (that mean shortfall) beside `log_behavior` (the mean).
 - `policy_constraint="like_data"`: every_state's shortfall minus the data's own actions' on the
   same batch and ELBO draw, a bar the behavior meets.
 - `filter_target=False`: target rows pass whatever the ensemble says. They come from the target
-  dynamics by construction, so the filter can only be wrong there; a short ensemble cuts 1.5% of
-  walker2d's target rows and 29 of its 177 falls (seed 0), where SPEC's 10⁵-step one cuts 0.1% and 5.
+  dynamics by construction, so the filter can only be wrong there. On walker2d (seed 0, session 25)
+  a 20k-step ensemble cut 1.5% of the target rows and 29 of its 177 falls, SPEC's 10⁵-step one 0.1% and 5.
 - `constrain_deployed=True`: the constraint on π with dropout off, as deployed and as the data's
   actions are (the Q term keeps the training-mode actor either way).
 """
