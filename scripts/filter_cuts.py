@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bosa.train import load_dataset
+from bosa.train import load_dataset, training_mix
 
 p = argparse.ArgumentParser()
 p.add_argument("run", type=Path)
@@ -28,7 +28,7 @@ to_fall = src.steps_before_fall()
 falls = to_fall >= 0
 print(f"pass: target {1 - target_cut.mean():.3f}, source {1 - cut.mean():.3f} ({cut.sum()} source rows cut)")
 print(f"terminal rows cut: {(cut & term).sum()} of {term.sum()} ({cut[term].mean():.1%})")
-target_term = load_dataset(d["target"]).subset(d["target_fraction"], seed=d["subset_seed"]).terminals
+target_term = training_mix(load_dataset(d["target"]), d["target_fraction"], [], 0).terminals  # D_mix's target rows
 print(f"target terminal rows cut: {(target_cut & target_term).sum()} of {target_term.sum()}")
 for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
     m = falls & (to_fall >= lo) & (to_fall <= hi)
