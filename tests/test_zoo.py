@@ -5,12 +5,13 @@ import os
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
 from bosa import runlock
 from bosa.errors import UserError
-from bosa.zoo import collect, sac
+from bosa.zoo import collect, provenance, sac
 
 TINY = sac.Config(hidden=64, batch=64, start_steps=1000, chunk=500, snapshot_every=1000, checkpoint_every=1000)
 
@@ -79,8 +80,9 @@ def test_data_make_is_deterministic_with_complete_card(zoo_env, tmp_path, monkey
         np.testing.assert_array_equal(v, again.arrays()[k])
     assert not np.array_equal(first.observations, other_seed.observations)
     card = json.loads(path.with_suffix(".json").read_text())
-    for key in ("env", "shift", "quality", "policy", "returns", "size", "seed", "bosa_version", "sha256"):
+    for key in ("env", "shift", "quality", "policy", "returns", "size", "seed", "bosa_version", "machine", "sha256"):
         assert key in card, key
+    assert card["machine"]["mujoco"] == mujoco.__version__ and set(card["machine"]["isa"]) <= set(provenance.ISA_FLAGS)
     assert card["size"] == len(first) == 1500 and card["quality"] == "medium" and card["seed"] == 3
     assert card["policy"][0]["sha256"] == collect.manifest("hopper")["files"]["medium.npz"]
     assert first.timeouts[-1] or first.terminals[-1]  # ends at a trajectory boundary

@@ -46,7 +46,7 @@ from bosa import checkpoint, envs
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.errors import UserError
 from bosa.evaluate import evaluate, normalized_score
-from bosa.zoo import sac
+from bosa.zoo import provenance, sac
 from bosa.zoo.vecenv import VecEnv
 
 QUALITIES = ("medium-replay", "medium-expert", "random", "medium", "expert")  # longest suffix first
@@ -312,6 +312,7 @@ def build(name: str, size: int | None = None, seed: int = 0) -> Dataset:
         "size": int(len(arrays["rewards"])),
         "seed": seed,
         "bosa_version": bosa.__version__,
+        "machine": provenance.machine(),
         "command": f"bosa data make {name} --size {size} --seed {seed}",
         "seconds": round(time.time() - t0, 2),
     }
