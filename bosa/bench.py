@@ -20,6 +20,7 @@ from jax.extend import core as jcore
 
 from bosa import algos, dynamics, train
 from bosa.algos import api, common
+from bosa.zoo import provenance
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
 
@@ -169,4 +170,4 @@ def run(names=None, chunk: int = 20, seconds: float = 3.0, rows: int = 100_000, 
             log(f"benchmarking {label} ...")
         state = state if state is not None else train.init_state(phase.init, jax.random.PRNGKey(0), spec, None)
         results[label] = bench_phase(phase, state, {**data, **columns}, spec, chunk, seconds)
-    return {"device": str(jax.devices()[0]), "batch_size": batch_size, "results": results}
+    return {"device": str(jax.devices()[0]), "machine": provenance.machine(), "batch_size": batch_size, "results": results}

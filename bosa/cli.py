@@ -303,7 +303,7 @@ def bench_cmd(
     from bosa.checkpoint import atomic_write_json
 
     result = bench.run(only or None, seconds=seconds, log=console.print)
-    table = Table(title=f"bosa bench on {result['device']}, batch {result['batch_size']} (GFLOP: matmul FLOPs)")
+    table = Table(title=f"bosa bench on {result['device']} ({result['machine']['cpu']}), batch {result['batch_size']} (GFLOP: matmul FLOPs)")
     for col in ("case", "updates/s", "GFLOP/update", "GFLOP/s", "256² peak", "of it", "1024² peak", "of it"):
         table.add_column(col, justify="right")
     for name, r in result["results"].items():
