@@ -35,8 +35,8 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH="/tmp/site:$PWD" BOSA_DATA=/tmp/bosa-data PYTHONUNBUFFERED=1 MUJOCO_GL=egl XLA_PYTHON_CLIENT_PREALLOCATE=false
 python3 -c "import jax, flax, optax, mujoco; print('jax', jax.__version__, 'flax', flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, jax.devices())" 2>&1 | tee "$OUT/sweep.log" || exit 1
 
-# The datasets every listed sweep needs, built side by side (16 cores; each build is seeded, so
-# the rows are those a CPU build makes).
+# The datasets every listed sweep needs, built side by side (16 cores). Each build is seeded, but
+# walker2d's rows can differ from another machine's (docs/zoo.md): their cards name this machine.
 names=$(python3 - "$@" <<'EOF'
 import sys
 from pathlib import Path
