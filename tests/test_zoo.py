@@ -82,7 +82,7 @@ def test_data_make_is_deterministic_with_complete_card(zoo_env, tmp_path, monkey
     card = json.loads(path.with_suffix(".json").read_text())
     for key in ("env", "shift", "quality", "policy", "returns", "size", "seed", "bosa_version", "machine", "sha256"):
         assert key in card, key
-    assert card["machine"]["mujoco"] == mujoco.__version__ and set(card["machine"]["isa"]) <= set(provenance.ISA_FLAGS)
+    assert card["machine"] == json.loads(json.dumps(provenance.machine())) and card["machine"]["mujoco"] == mujoco.__version__
     assert card["size"] == len(first) == 1500 and card["quality"] == "medium" and card["seed"] == 3
     assert card["policy"][0]["sha256"] == collect.manifest("hopper")["files"]["medium.npz"]
     assert first.timeouts[-1] or first.terminals[-1]  # ends at a trajectory boundary

@@ -11,7 +11,6 @@ versions of the libraries that compute the numbers.
 
 from __future__ import annotations
 
-import functools
 import platform
 from pathlib import Path
 
@@ -30,7 +29,6 @@ def _cpu() -> tuple[str, list[str]]:
     return fields.get("model name", platform.machine()), [f for f in ISA_FLAGS if f in flags]
 
 
-@functools.cache
 def machine() -> dict:
     import jax
     import mujoco
