@@ -8,6 +8,8 @@ Scores are D4RL-normalized in the target env: the last evaluation of each seed a
 each seed's final `last` evaluations, then mean ± std over seeds (population std). Once a group
 has finished seeds, its scores and curve use those alone (a seed still at 20k updates would
 drag a mean and cut a curve short); until then, the partial seeds at their latest evaluation.
+The `data` column names the rows each group trained on (their sha256), so a reader sees which
+groups and seeds share one build of a dataset.
 Writes report.md, report.tex and report.png into the folder.
 """
 
@@ -37,6 +39,7 @@ class RunResult:
     wall_s: float | None
     last_metrics: dict
     reused: tuple[str, ...] = ()  # pre-training phases copied from an earlier run (bosa.reuse)
+    data: str = ""  # sha256 of the training rows (config.json): seeds pair only on the same rows
 
 
 def _rows(path: Path) -> list[dict]:
@@ -63,7 +66,7 @@ def collect(root: str | Path, prefix: str = "") -> list[RunResult]:
             RunResult(
                 group, record["seed"], record["algo"], record["train"]["steps"], _rows(run_dir / "evals.csv"),
                 result is not None, result["wall_s"] if result else None, metrics[-1] if metrics else {},
-                tuple(result.get("reused_phases", ())) if result else (),
+                tuple(result.get("reused_phases", ())) if result else (), record["data"].get("sha256", ""),
             )  # fmt: skip
         )
     if not results:
@@ -91,6 +94,18 @@ def _scored(runs: list[RunResult]) -> list[RunResult]:
     return [r for r in evaluated if r.finished] or evaluated
 
 
+def data_builds(runs: list[RunResult]) -> str:
+    """The training rows' sha256 (first 8 hex digits), and which seeds used which where they differ:
+    the same dataset name built on another machine can hold other rows (docs/zoo.md), so two
+    groups pair at a seed only where these match."""
+    seeds: dict[str, list[int]] = {}
+    for r in sorted(runs, key=lambda r: r.seed):
+        seeds.setdefault(r.data[:8] or "?", []).append(r.seed)
+    if len(seeds) == 1:
+        return "-" if "?" in seeds else next(iter(seeds))
+    return ", ".join(f"{h} (seed {', '.join(map(str, s))})" for h, s in seeds.items())
+
+
 def step_label(n: int) -> str:
     """200000 -> "200k", so step counts fit a terminal's table; other counts stay exact."""
     return f"{n // 1000}k" if n and n % 1000 == 0 else str(n)
@@ -109,6 +124,7 @@ def summarize(results: list[RunResult], last: int = 3) -> list[dict]:
             "run": name,
             "algo": ", ".join(sorted({r.algo for r in runs})),
             "seeds": f"{sum(r.finished for r in runs)}/{len(runs)} done",
+            "data": data_builds(runs),
             "steps": "/".join(map(step_label, steps)) + f" of {step_label(max(r.planned for r in runs))}" if steps else "-",
             "last eval": _mean_std([r.evals[-1]["normalized_mean"] for r in scored]),
             f"last-{last} mean": _mean_std([np.mean([e["normalized_mean"] for e in r.evals[-last:]]) for r in scored]),

@@ -1,6 +1,7 @@
 """`bosa sweep` trains a spec's runs once each (resuming, extending), `bosa report` aggregates them."""
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -79,6 +80,8 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     finals = [_final_scores(r.out)[1] for r in (runs[0], runs[2])]
     assert by_name["td3bc"]["last eval"] == f"{np.mean(finals):.1f} ± {np.std(finals):.1f}"
     assert by_name["td3bc"]["steps"] == "300 of 300" and by_name["bc-half"]["steps"] == "200 of 200"
+    sha = lambda run: json.loads((run.out / "config.json").read_text())["data"]["sha256"][:8]
+    assert by_name["td3bc"]["data"] == sha(runs[0]) == sha(runs[2]) and by_name["bc-half"]["data"] == sha(runs[1])
     for name in ("report.md", "report.tex", "report.png"):
         assert (root / name).stat().st_size > 0
     narrow = subprocess.run([sys.executable, "-m", "bosa.cli", "report", str(out)], capture_output=True, text=True, env={**os.environ, "COLUMNS": "60"})
@@ -177,6 +180,14 @@ def test_report_scores_finished_seeds_alone_once_there_are_any():
     assert [e["step"] for e in report.curves([done, running])["spot"]] == [10, 20, 30]
     row = report.summarize([running])[0]  # nothing finished yet: the partial seeds, as they stand
     assert row["last eval"] == "0.0 ± 0.0" and row["steps"] == "10 of 30"
+
+
+def test_report_names_the_data_builds_a_group_trained_on():
+    run = lambda seed, data: report.RunResult("spot", seed, "spot", 10, [{"step": 10.0, "normalized_mean": 1.0}], True, 1.0, {}, (), data)
+    one, other = "ab12cd34" + "0" * 56, "9f8e7d6c" + "1" * 56
+    assert report.summarize([run(1, one), run(0, one)])[0]["data"] == "ab12cd34"
+    assert report.summarize([run(2, one), run(0, other), run(1, one)])[0]["data"] == "9f8e7d6c (seed 0), ab12cd34 (seed 1, 2)"
+    assert report.summarize([run(0, "")])[0]["data"] == "-"  # a record without the hash
 
 
 def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input(tmp_path):
