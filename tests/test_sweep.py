@@ -26,7 +26,7 @@ SETS = '["hidden=16,16", "batch_size=32", "chunk=50", "checkpoint_every=100", "e
 @pytest.fixture(scope="module")
 def data_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "hopper.npz"
-    save(rollouts(1000, seed=0), path)
+    save(rollouts(2000, seed=0), path)  # two 1000-step episodes, so bc-half trains on one of them
     return path
 
 
@@ -81,7 +81,7 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     assert by_name["td3bc"]["last eval"] == f"{np.mean(finals):.1f} ± {np.std(finals):.1f}"
     assert by_name["td3bc"]["steps"] == "300 of 300" and by_name["bc-half"]["steps"] == "200 of 200"
     sha = lambda run: json.loads((run.out / "config.json").read_text())["data"]["sha256"][:8]
-    assert by_name["td3bc"]["data"] == sha(runs[0]) == sha(runs[2]) and by_name["bc-half"]["data"] == sha(runs[1])
+    assert by_name["td3bc"]["data"] == sha(runs[0]) == sha(runs[2]) != by_name["bc-half"]["data"] == sha(runs[1])
     for name in ("report.md", "report.tex", "report.png"):
         assert (root / name).stat().st_size > 0
     narrow = subprocess.run([sys.executable, "-m", "bosa.cli", "report", str(out)], capture_output=True, text=True, env={**os.environ, "COLUMNS": "60"})
