@@ -11,8 +11,10 @@ A cell of the ledger is one run at one seed::
 
 Checkpoints never enter it. A cell whose `request.json` equals a new request is done: `bosa train
 --ledger` and `bosa sweep --ledger` skip it. The request names the data by its recipe (zoo names
-or files, fraction, seeds), not by its rows' sha256, which varies across CPUs (docs/zoo.md):
-cells trained on other machines add up, and `summary.json` keeps each one's sha256 to pair them.
+or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`), not by its rows'
+sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines add up, a
+re-exported zoo variant makes its cells stale, and `summary.json` keeps each one's sha256 to pair
+them.
 """
 
 from __future__ import annotations
@@ -34,8 +36,18 @@ def request(algo: str, target: str, target_fraction: float, sources, sets, tier:
     """What a run is asked to do, as the ledger compares it."""
     return {
         "algo": algo, "target": target, "target_fraction": float(target_fraction), "sources": list(sources),
-        "set": list(sets), "tier": tier, "seed": int(seed), "env": env,
+        "set": list(sets), "tier": tier, "seed": int(seed), "env": env, "policies": policies([target, *sources]),
     }  # fmt: skip
+
+
+def policies(names) -> dict:
+    """Each zoo name's shipped-policy tag (random data has none): which zoo export made its rows."""
+    from bosa import zoo
+    from bosa.data import is_augmentation
+    from bosa.zoo import collect
+
+    named = [n for n in names if isinstance(n, str) and not is_augmentation(n) and zoo.is_name(n)]
+    return {n: collect.policy_tag(*collect.parse_name(n)).removeprefix("-policies") for n in named}
 
 
 def cell_dir(ledger: str | Path, seed: int) -> Path:

@@ -87,6 +87,23 @@ def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file
     assert (folder / "seed0" / "summary.json").read_bytes() != summary
 
 
+def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
+    shipped = Path(__file__).parent.parent / "bosa" / "zoo" / "policies"
+    shutil.copytree(shipped / "hopper", tmp_path / "hopper")
+    monkeypatch.setenv("BOSA_ZOO_POLICIES", str(tmp_path))
+    before = ledger.request("spot", "hopper-medium", 0.1, ["hopper-random"], [], "cpu", 0, None)
+    assert set(before["policies"]) == {"hopper-medium", "hopper-random"} and before["policies"]["hopper-random"] == ""
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    (cell / "summary.json").write_text("{}")
+    (cell / "request.json").write_text(json.dumps(before))
+    assert ledger.holds(cell, before)
+    manifest = tmp_path / "hopper" / "manifest.json"
+    manifest.write_text(manifest.read_text() + "\n")  # any change to the export
+    after = ledger.request("spot", "hopper-medium", 0.1, ["hopper-random"], [], "cpu", 0, None)
+    assert after["policies"]["hopper-medium"] != before["policies"]["hopper-medium"] and not ledger.holds(cell, after)
+
+
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
