@@ -285,6 +285,7 @@ def sweep_cmd(
     gpus: float = typer.Option(0.0, help="ray: GPUs reserved per run (a fraction shares one GPU)"),
     only: list[str] = typer.Option([], help="train only these runs of the spec (repeatable)"),
     seed: list[int] = typer.Option([], help="train only these seeds of the spec's runs (repeatable)"),
+    task: list[str] = typer.Option([], help="train only these tasks of the spec (repeatable), e.g. walker2d-joint-medium"),
     dry_run: bool = typer.Option(False, "--dry-run", help="list the runs and their status, train nothing"),
     tier: str = typer.Option(None, help="budget tier of every run: paper or cpu (default: the spec's `tier`, else paper)"),
     ledger: Path = typer.Option(None, help="results ledger root (e.g. results): runs record into LEDGER/SUITE/TASK/RUN/seedK, and cells already there are skipped"),
@@ -295,16 +296,16 @@ def sweep_cmd(
 
     if dry_run:
         out, runs = sweep.load(spec, tier, ledger)
-        runs = sweep.select(runs, tuple(only), tuple(seed))
+        runs = sweep.select(runs, tuple(only), tuple(seed), tuple(task))
         upcoming = set(map(id, sweep.next_cells(runs, next_))) if next_ is not None else set()
         for r in runs:
             status, progress = r.status(), r.progress()
             mark = "next " if id(r) in upcoming and status != "done" else ""
-            console.print(f"{mark}{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}")
+            console.print(f"{mark}{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}", soft_wrap=True)
         return
     # SIGTERM (kill, pkill) unwinds like Ctrl-C, so the sweep stops the runs it started
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
-    out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed), tier, ledger, next_)
+    out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed), tier, ledger, next_, tuple(task))
     _print_report(*report.write(out))
 
 

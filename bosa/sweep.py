@@ -333,19 +333,23 @@ def _run_ray(todo: list[Run], address: str | None, cpus: float, gpus: float, log
             ray.shutdown()
 
 
-def select(runs: list[Run], only: tuple[str, ...] = (), seeds: tuple[int, ...] = ()) -> list[Run]:
-    """The runs named in `only` and of the seeds in `seeds` (each filter off when empty)."""
-    for flag, wanted, have in (("--only", only, {r.name for r in runs}), ("--seed", seeds, {r.seed for r in runs})):
+def select(runs: list[Run], only: tuple[str, ...] = (), seeds: tuple[int, ...] = (), tasks: tuple[str, ...] = ()) -> list[Run]:
+    """The runs named in `only`, of the seeds in `seeds` and of the tasks in `tasks` (each filter
+    off when empty)."""
+    filters = (("--only", only, lambda r: r.name), ("--seed", seeds, lambda r: r.seed), ("--task", tasks, lambda r: r.task))
+    for flag, wanted, key in filters:
+        have = {key(r) for r in runs} - {None}
         missing = set(wanted) - have
         if missing:
-            raise UserError(f"{flag}: not in the spec: {', '.join(map(str, sorted(missing)))} (it has {', '.join(map(str, sorted(have)))})")
-    return [r for r in runs if (not only or r.name in only) and (not seeds or r.seed in seeds)]
+            raise UserError(f"{flag}: not in the spec: {', '.join(map(str, sorted(missing)))} (it has {', '.join(map(str, sorted(have))) or 'none'})")
+    return [r for r in runs if all(not wanted or key(r) in wanted for _, wanted, key in filters)]
 
 
 def run(
     spec_path: str | Path, backend: str = "local", workers: int = 1, only: tuple[str, ...] = (), log=print,
     address: str | None = None, cpus: float = 1.0, gpus: float = 0.0, seeds: tuple[int, ...] = (),
     tier: str | None = None, ledger_root: str | Path | None = None, next_cells_n: int | None = None,
+    tasks: tuple[str, ...] = (),
 ) -> Path:  # fmt: skip
     """Train every unfinished run of the spec (or of its next `next_cells_n` unfinished cells);
     return the sweep's output folder."""
@@ -354,7 +358,7 @@ def run(
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     out, runs = load(spec_path, tier, ledger_root)
-    runs = select(runs, only, seeds)
+    runs = select(runs, only, seeds, tasks)
     if next_cells_n is not None:
         runs = next_cells(runs, next_cells_n)
     todo = [r for r in runs if r.status() != "done"]

@@ -17,6 +17,7 @@ from scipy import stats
 
 from bosa import ledger, ledger_report, sweep, train
 from bosa.data import save
+from bosa.errors import UserError
 from hopper_controller import rollouts
 
 REPO = Path(__file__).parent.parent
@@ -176,6 +177,15 @@ def test_next_lists_cells_seed_major_and_marks_the_first_unfinished(results, dat
     listed = [(int(re.search(r"--seed (\d+)", line)[1]), re.search(r"/(hopper-\d+pct)/", line)[1]) for line in lines]
     assert listed == [(seed, task) for seed in (0, 1, 2) for task in TASKS for _ in RUNS]  # every task's seed 0 first
     assert [line.split()[0] for line in lines] == ["done"] * 8 + ["next"] * 2 + ["new"] * 2  # the next cell: 50pct, seed 2
+
+
+def test_task_filter_keeps_one_tasks_runs_and_rejects_unknown_ones(data_file, tmp_path):
+    _, runs = sweep.load(_spec(tmp_path, data_file, seeds=(0, 1)))
+    kept = sweep.select(runs, tasks=("hopper-100pct",))
+    assert [(r.task, r.name, r.seed) for r in kept] == [("hopper-100pct", n, s) for s in (0, 1) for n in RUNS]
+    assert [r.name for r in sweep.select(runs, only=("bosa",), tasks=("hopper-50pct",))] == ["bosa", "bosa"]
+    with pytest.raises(UserError, match="--task: not in the spec: hopper-7pct \\(it has hopper-100pct, hopper-50pct\\)"):
+        sweep.select(runs, tasks=("hopper-7pct",))
 
 
 def test_ray_backend_trains_a_cell_into_the_ledger(results, data_file, tmp_path):
