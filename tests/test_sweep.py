@@ -148,7 +148,9 @@ def test_a_run_another_process_trains_is_left_to_it(tmp_path, data_file):
 @pytest.mark.parametrize("spec", sorted(p.name for p in (Path(__file__).parents[1] / "sweeps").glob("*.toml")))
 def test_shipped_specs_name_real_algorithms_datasets_and_settings(spec):
     """A typo in a shipped spec would surface hours into a validation sweep; here it fails at once."""
-    names = {row["name"] for row in collect.list_names() if row["available"] == "yes"}
+    rows = collect.list_names()
+    names, available = {r["name"] for r in rows}, {r["name"] for r in rows if r["available"] == "yes"}
+    assert names - available <= {f"{v}-{q}" for v in ("a1", "a1-joint") for q in collect.QUALITIES}  # only the A1 zoo is pending
     _, runs = sweep.load(Path(__file__).parents[1] / "sweeps" / spec)
     assert runs
     for run in runs:

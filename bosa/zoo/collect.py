@@ -11,7 +11,8 @@ holding the sha256 of every file; a file whose hash does not match is refused.
   base env whose D4RL medium episodes end before the time limit (hopper, walker2d), the snapshot
   whose sampled-action episodes have D4RL's mean length (its episode count at 10⁶ rows); where
   every episode lasts 1000 steps (halfcheetah) the length says nothing, and medium is D4RL's own
-  rule, the first snapshot at a third of the expert's return. A shifted variant has no D4RL
+  rule, the first snapshot at a third of the expert's return, and so it is for the A1, which D4RL
+  lacks (its datasets hold the paper's 3·10⁴ target rows by default). A shifted variant has no D4RL
   counterpart: its medium sits at the same fraction of its own expert's sampled return as its
   base env's medium does.
 * ``replay-XX``: up to K snapshots that regenerate a medium-replay-like buffer. The true buffer
@@ -55,8 +56,9 @@ from bosa.zoo import provenance, reference, sac
 from bosa.zoo.vecenv import VecEnv
 
 QUALITIES = ("medium-replay", "medium-expert", "random", "medium", "expert")  # longest suffix first
-ZOO_VARIANTS = [b + s for b in ("hopper", "walker2d", "halfcheetah") for s in ("", "-mass", "-joint")]
+ZOO_VARIANTS = [b + s for b in ("hopper", "walker2d", "halfcheetah") for s in ("", "-mass", "-joint")] + ["a1", "a1-joint"]
 D4RL_SIZE = 1_000_000
+A1_TARGET_SIZE = 30_000  # the paper's quadruped target set: 3·10⁴ transitions (its source: 2·10⁶, D4RL's medium-expert)
 MEDIUM_RULE = (
     "expert = among the 5 snapshots with the highest training-time evaluation return (mean of 10 "
     "deterministic episodes), the one with the highest sampled-action return (10 episodes, the "
@@ -121,6 +123,8 @@ def cache_path(name: str, size: int, seed: int) -> Path:
 
 
 def default_size(variant: str, quality: str) -> int:
+    if variant == "a1" and quality != "medium-replay":
+        return A1_TARGET_SIZE
     if quality == "medium-expert":
         return 2 * D4RL_SIZE
     if quality == "medium-replay":
