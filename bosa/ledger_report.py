@@ -9,7 +9,8 @@ each with a 95% stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of
 precipice", 2021): a replicate resamples each task's seeds with replacement and keeps every task.
 The bootstrap draws from a fixed seed, so a report is reproducible. PNGs beside them: learning
 curves per task, and the figures of the ablations (percent difference to the full BOSA) and of
-the sensitivity study (score vs target fraction, score vs exp(threshold)).
+the sensitivity study (score vs target fraction, score vs exp(threshold)), and the quadruped's
+bar chart with its filmstrips.
 
 `rliable` computes the same statistics but is not used: rliable 1.2.0 installs next to numpy
 2.4.6 yet fails to import (its dependency arch 7.2.0 breaks on pandas 3), and it pulls pandas,
@@ -34,6 +35,7 @@ REPS, SEED = 2000, 0  # bootstrap replicates and their fixed seed
 LAYOUT = {  # the paper's columns: run name -> label, in its order
     "table1": {"spot-target": "SPOT 10%", "spot-mix": "SPOT mix", "bosa": "BOSA", "spot-full-target": "SPOT 100%"},
     "table2": {"finetune": "Finetune", "dara-bcq": "DARA-BCQ", "dara-cql": "DARA-CQL", "dara-mopo": "DARA-MOPO", "mabe": "MABE", "bosa": "BOSA"},
+    "quadruped": {"bc": "BC", "spot": "SPOT", "dara": "DARA", "bosa": "BOSA"},
 }  # fmt: skip
 DEVELOPMENT = ("hopper-mass-medium", "walker2d-joint-medium")  # the README's first table
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
@@ -230,7 +232,36 @@ def _lines(path: Path, lines: dict[tuple[str, str], list], xlabel: str, log: boo
     return _figure(path, draw, xlabel, "final normalized score, mean ± std over seeds", path.stem)
 
 
-FIGURES = {"ablations": ablation_figure, "sensitivity": sensitivity_figures}
+def quadruped_figures(cells: list[Cell], folder: Path) -> list[Path]:
+    """The paper's quadruped figure: each run's final score as a bar (mean ± std, the seeds as
+    dots); and the filmstrips in `FOLDER/filmstrips/` (`bosa render RUN_DIR --filmstrip --out
+    results/quadruped/filmstrips`) stacked into one PNG, one policy per row."""
+    scores, cols = values(cells), columns("quadruped", cells)
+
+    def draw(ax):
+        for i, t in enumerate(tasks(cells)):
+            x = np.arange(len(cols)) + 0.8 * i / max(len(tasks(cells)), 1)
+            ys = [scores.get((t, r), np.array([np.nan])) for r in cols]
+            ax.bar(x, [y.mean() for y in ys], 0.8 / len(tasks(cells)), yerr=[y.std() for y in ys], capsize=4, label=t)
+            for xi, y in zip(x, ys):
+                ax.scatter(np.full(len(y), xi), y, color="black", s=10, zorder=3)
+        ax.set_xticks(np.arange(len(cols)), list(cols.values()))
+
+    written = [_figure(folder / "quadruped.png", draw, "algorithm", "final normalized score in the target A1", "quadruped")]
+    strips = sorted((folder / "filmstrips").glob("*.png"))
+    if strips:
+        from PIL import Image
+
+        images = [Image.open(p).convert("RGB") for p in strips]
+        sheet = Image.new("RGB", (max(i.width for i in images), sum(i.height for i in images)), "white")
+        for k, image in enumerate(images):
+            sheet.paste(image, (0, sum(i.height for i in images[:k])))
+        sheet.save(folder / "filmstrips.png")
+        written.append(folder / "filmstrips.png")
+    return written
+
+
+FIGURES = {"ablations": ablation_figure, "sensitivity": sensitivity_figures, "quadruped": quadruped_figures}
 
 
 def _latex_table(rows: list[dict], text: str) -> str:

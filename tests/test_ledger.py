@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 from scipy import stats
 
 from bosa import ledger, ledger_report, sweep, train
@@ -108,8 +109,11 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
-    for suite in ("table1", "ablations"):  # the same cells laid out as Table 1 and as the ablations
+    for suite in ("table1", "ablations", "quadruped"):  # the same cells laid out as Table 1, the ablations, ...
         shutil.copytree(root / "sensitivity", root / suite)
+    (root / "quadruped" / "filmstrips").mkdir()
+    for name, height in (("bosa", 30), ("spot", 20)):
+        Image.new("RGB", (120, height), "red").save(root / "quadruped" / "filmstrips" / f"{name}.png")
     reports = ledger_report.write(root)
     summary = lambda task, run, seed: json.loads((root / "sensitivity" / task / run / f"seed{seed}" / "summary.json").read_text())
     for task in TASKS:
@@ -125,9 +129,13 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     md = (root / "sensitivity" / "report.md").read_text()
     assert "tier paper, 20 updates" in md and "| P(BOSA > SPOT mix) | 2 |" in md and "IQM [95% CI]" in md
     assert "\\begin{tabular}" in (root / "table1" / "report.tex").read_text()
-    for suite, figures in {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": []}.items():
-        for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *figures]:
+    figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
+    for suite, names in figures.items():
+        for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *names]:
             assert (root / suite / name).stat().st_size > 0
+    sheet = Image.open(root / "quadruped" / "filmstrips.png")
+    assert sheet.size == (120, 50) and sheet.getpixel((5, 40)) == (255, 0, 0)  # both strips, one per row
+    assert "[filmstrips.png](filmstrips.png)" in (root / "quadruped" / "report.md").read_text()
 
 
 def test_bootstrap_cis_hold_their_estimates_and_are_reproducible(results):
