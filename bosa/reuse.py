@@ -46,12 +46,14 @@ def root() -> Path:
 
 
 # Modules that cannot change a pre-training phase's result once the data's sha256 is fixed: the
-# command line, reports, sweeps, benchmarks, the demo, locks, evaluation in the env, and the zoo
-# and data files (they only make the rows the data hash covers). Editing them keeps published
-# phases valid, so a sweep that spans edits to them still shares its phases. Every other
-# module, a new one included, is hashed.
+# command line, `bosa train`'s driver, reports, the ledger, sweeps, benchmarks, the demo,
+# rendering, progress output, cost estimates, locks, evaluation in the env, and the zoo and data
+# files (they only make the rows the data hash covers). Editing them keeps published phases
+# valid, so a sweep that spans edits to them still shares its phases. Every other module, a new
+# one included, is hashed.
 OUTSIDE_CODE_HASH = (
-    "cli.py", "report.py", "sweep.py", "bench.py", "demo.py", "runlock.py", "evaluate.py", "errors.py",
+    "cli.py", "train.py", "report.py", "ledger.py", "ledger_report.py", "sweep.py", "bench.py", "demo.py",
+    "render.py", "progress.py", "rates.py", "engine/plan.py", "runlock.py", "evaluate.py", "errors.py",
     "zoo/", "data/__init__.py", "data/formats.py", "data/validate.py", "data/augment.py",
 )  # fmt: skip
 
