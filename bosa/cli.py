@@ -227,7 +227,7 @@ def train_cmd(
     reuse: bool = typer.Option(True, help="copy pre-training phases an earlier run finished on the same data, seed, settings and code (bit-identical) instead of recomputing them"),
     phases_from: Path = typer.Option(None, help="a run directory whose finished pre-training phases (same data, seed and settings; any bosa version) this run copies"),
     tier: str = typer.Option("paper", help="budget tier: paper (the appendix: 10^6 updates, 10^5-step CVAEs) or cpu (one Table-1 cell in <= 2 h on 2 cores); --set overrides it"),
-    ledger: Path = typer.Option(None, help="results-ledger folder of this run (results/SUITE/TASK/RUN): skip if its seed's cell holds this request, else record the finished run there"),
+    ledger: Path = typer.Option(None, help="results-ledger folder of this run (results/TIER/SUITE/TASK/RUN): skip if its seed's cell holds this request, else record the finished run there"),
 ):
     """Train an algorithm offline; evaluates in the target env and checkpoints as it goes."""
     sets = [*set_, f"steps={steps}"] if steps is not None else list(set_)
@@ -288,7 +288,7 @@ def sweep_cmd(
     task: list[str] = typer.Option([], help="train only these tasks of the spec (repeatable), e.g. walker2d-joint-medium"),
     dry_run: bool = typer.Option(False, "--dry-run", help="list the runs and their status, train nothing"),
     tier: str = typer.Option(None, help="budget tier of every run: paper or cpu (default: the spec's `tier`, else paper)"),
-    ledger: Path = typer.Option(None, help="results ledger root (e.g. results): runs record into LEDGER/SUITE/TASK/RUN/seedK, and cells already there are skipped"),
+    ledger: Path = typer.Option(None, help="results ledger root (e.g. results): runs record into LEDGER/TIER/SUITE/TASK/RUN/seedK, and cells already there are skipped"),
     next_: int = typer.Option(None, "--next", help="train only the next N cells (a task at a seed) not yet done, seed-major"),
 ):
     """Train every run of a spec (skipping finished ones, resuming partial ones), then report."""

@@ -2,7 +2,7 @@
 
 A cell of the ledger is one run at one seed::
 
-    results/<suite>/<task>/<run>/seed<k>/
+    results/<tier>/<suite>/<task>/<run>/seed<k>/
         request.json   what was asked: algo, data (names, fraction, sources), --set, tier, seed
         config.json    the resolved configs and data record of the run (its run directory's)
         evals.csv      its target-env evaluations
@@ -51,7 +51,7 @@ def policies(names) -> dict:
 
 
 def cell_dir(ledger: str | Path, seed: int) -> Path:
-    """The cell of `seed` below a run's ledger folder (`results/<suite>/<task>/<run>`)."""
+    """The cell of `seed` below a run's ledger folder (`results/<tier>/<suite>/<task>/<run>`)."""
     return Path(ledger) / f"seed{seed}"
 
 

@@ -301,7 +301,7 @@ def write(root: str | Path) -> dict[Path, list[dict]]:
 def readme(root: str | Path, base: str | Path = ".") -> str:
     """The README's results block: the development tasks over every suite's runs, Table 1's
     tasks, and links to each suite's report (paths relative to `base`, the README's folder)."""
-    found = {folder.name: (folder, cells) for folder, cells in sorted(suites(root).items())}
+    found = {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
     if not found:
         return (
             f"The results ledger (`{Path(os.path.relpath(root, base)).as_posix()}/`) holds no cells yet: `bosa sweep "
@@ -311,14 +311,14 @@ def readme(root: str | Path, base: str | Path = ".") -> str:
     dev = [c for _, cells in found.values() for c in cells if c.task in DEVELOPMENT]
     if dev:
         rows = [
-            {"run": f"{suite}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}
-            for suite, (_, cells) in found.items() for run, label in columns(suite, cells).items()
+            {"run": f"{name}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}
+            for name, (folder, cells) in found.items() for run, label in columns(folder.name, cells).items()
             if any(c.run == run and c.task in DEVELOPMENT for c in cells)
         ]  # fmt: skip
         parts.append(f"{caption(dev, 'The development tasks: final score')}\n\n{report.markdown(rows)}")
-    if "table1" in found:
-        folder, cells = found["table1"]
-        parts.append(f"{caption(cells, 'Table 1: final score')}\n\n{report.markdown(table(cells, 'table1'))}")
+    for name, (folder, cells) in found.items():
+        if folder.name == "table1":
+            parts.append(f"{caption(cells, f'Table 1 ({name}): final score')}\n\n{report.markdown(table(cells, 'table1'))}")
     links = ", ".join(f"[{s}]({Path(os.path.relpath(folder, base), 'report.md').as_posix()})" for s, (folder, _) in found.items())
     parts.append(f"Each suite's tables, aggregates (IQM, optimality gap, probability of improvement) and figures: {links}.\n")
     return "\n".join(parts)

@@ -70,7 +70,7 @@ class Run:
     sets: tuple[str, ...] = field(default=())
     task: str | None = None  # the suite's task this run belongs to; a cell is one task at one seed
     tier: str = "paper"
-    ledger: Path | None = None  # this run's folder in the results ledger (results/SUITE/TASK/RUN)
+    ledger: Path | None = None  # this run's folder in the results ledger (results/TIER/SUITE/TASK/RUN)
 
     def command(self) -> list[str]:
         """The `bosa train` command line of this run (what a worker executes)."""
@@ -132,8 +132,9 @@ def _last_row(path: Path) -> dict | None:
 
 def load(path: str | Path, tier: str | None = None, ledger_root: str | Path | None = None) -> tuple[Path, list[Run]]:
     """(output folder, runs) of a spec file, seed-major: every task's runs at the first seed,
-    then at the second, ... `tier` overrides the spec's; with `ledger_root`, each run records
-    into results/SUITE/TASK/RUN below it. Every problem is a one-line UserError."""
+    then at the second, ... `tier` overrides the spec's (and the output folder gets the tier's
+    name, `runs/SUITE-TIER`, so both tiers' runs coexist); with `ledger_root`, each run records
+    into TIER/SUITE/TASK/RUN below it, so both tiers' cells do. Every problem is a one-line UserError."""
     path = Path(path)
     if not path.exists():
         raise UserError(f"sweep spec {path}: no such file")
@@ -146,6 +147,8 @@ def load(path: str | Path, tier: str | None = None, ledger_root: str | Path | No
         raise UserError(f"sweep spec {path}: unknown top-level key(s) {', '.join(sorted(unknown))}")
     suite = spec.get("suite", path.stem)
     out = Path(spec.get("out", Path("runs") / suite))
+    if tier and tier != spec.get("tier", "paper"):
+        out = out.with_name(f"{out.name}-{tier}")
     tier = tier or spec.get("tier", "paper")
     defaults = spec.get("defaults", {})
     tasks = _tasks(spec, f"sweep spec {path}")
@@ -176,7 +179,7 @@ def load(path: str | Path, tier: str | None = None, ledger_root: str | Path | No
                     name, seed, merged["algo"], merged["target"], out / folder / f"seed{seed}",
                     float(merged.get("target_fraction", 1.0)), tuple(merged.get("sources", ())),
                     merged.get("env"), merged.get("steps"), tuple(merged["set"]), task, tier,
-                    Path(ledger_root, suite, folder) if ledger_root is not None else None,
+                    Path(ledger_root, tier, suite, folder) if ledger_root is not None else None,
                 )  # fmt: skip
                 runs.append((i, t, len(runs), run))
     return out, [run for *_, run in sorted(runs, key=lambda x: x[:3])]

@@ -45,7 +45,7 @@ def run(
     `quick` caps every phase (`bosa.engine.plan.QUICK`) before `sets` apply.
 
     `tier` names the phases' budgets (`bosa.engine.tiers`). With `ledger` (a run's folder in the
-    results ledger, `results/<suite>/<task>/<run>`), a run whose cell already holds this request
+    results ledger, `results/<tier>/<suite>/<task>/<run>`), a run whose cell already holds this request
     is skipped, and a finished run is recorded there (`bosa.ledger`)."""
     stored, base = out / "config.json" if out else None, None
     if resume and algo is None and target is None and stored and stored.exists():

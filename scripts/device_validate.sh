@@ -7,6 +7,7 @@
 #   scripts/device_validate.sh --download-wheels      # once, on a machine that reaches PyPI
 #   # copy the working tree, .whl/ included, to the GPU machine; there, from the repository root:
 #   OUT=/tmp/out TIER=paper scripts/device_validate.sh 420 sweeps/ablations.toml sweeps/table1.toml
+#   OUT=/tmp/out AGREE=hopper-mass-medium scripts/device_validate.sh 540   # the tiers' agreement
 #   # copy $OUT/results.tgz back; then, in the repository (cells add to the committed ledger):
 #   tar xzf results.tgz && bosa report results --readme README.md && git add results README.md
 #
@@ -28,7 +29,7 @@ if [ "${1:-}" = "--download-wheels" ]; then
     mujoco==4.0.1 mujoco-core==4.0.1 gymnasium==1.4.0 farama-notifications==0.0.6 tensorboardX==2.6.5 glfw pyopengl
   exit
 fi
-BUDGET="${1:?usage: scripts/device_validate.sh SECONDS SWEEP.toml...}"
+BUDGET="${1:?usage: scripts/device_validate.sh SECONDS [SWEEP.toml...]}"
 shift
 end=$((SECONDS + BUDGET))
 : "${OUT:=/tmp/out}"
@@ -40,7 +41,7 @@ python3 -c "import jax, flax, optax, mujoco; print('jax', jax.__version__, 'flax
 
 # The datasets every listed sweep needs, built side by side (16 cores). Each build is seeded, but
 # walker2d's rows can differ from another machine's (docs/zoo.md): their cards name this machine.
-names=$(python3 - "$@" <<'EOF'
+names=$(python3 - "$@" ${AGREE:+sweeps/ablations.toml} <<'EOF'
 import sys
 from pathlib import Path
 from bosa import sweep
@@ -61,6 +62,16 @@ for spec in "$@"; do
   echo "=== $(date -Is) $spec, ${left}s left" | tee -a "$OUT/sweep.log"
   timeout "$left" python3 -m bosa.cli sweep "$spec" --workers 8 --ledger results ${TIER:+--tier "$TIER"} >> "$OUT/sweep.log" 2>&1
 done
+# AGREE=TASK (a task of sweeps/ablations.toml): BOSA at seed 0 at both tiers on it, then how far
+# the cpu tier's pre-training lands from the paper's (scripts/tier_agreement.py).
+if [ -n "${AGREE:-}" ]; then
+  for tier in paper cpu; do
+    left=$((end - SECONDS))
+    [ "$left" -gt 60 ] || break
+    timeout "$left" python3 -m bosa.cli sweep sweeps/ablations.toml --task "$AGREE" --only bosa --seed 0 --tier $tier --ledger results >> "$OUT/sweep.log" 2>&1
+  done
+  python3 scripts/tier_agreement.py "runs/ablations-paper/$AGREE/bosa/seed0" "runs/ablations/$AGREE/bosa/seed0" --json "$OUT/tier-agreement.json" 2>&1 | tee -a "$OUT/sweep.log"
+fi
 find runs \( -name evals.csv -o -name 'metrics*.csv' -o -name result.json -o -name config.json -o -name 'seed*.log' \) -print0 \
   | tar czf "$OUT/runs.tgz" --null -T -
 [ -d results ] && tar czf "$OUT/results.tgz" results

@@ -42,7 +42,7 @@ def results(tmp_path_factory, data_file):
         for task, fraction in TASKS.items():
             for name, algo in RUNS.items():
                 out = runs / task / name / f"seed{seed}"
-                train.run(algo, str(data_file), fraction, seed=seed, out=out, sets=SETS, progress=False, ledger=root / "sensitivity" / task / name)
+                train.run(algo, str(data_file), fraction, seed=seed, out=out, sets=SETS, progress=False, ledger=root / "paper" / "sensitivity" / task / name)
     return root
 
 
@@ -74,7 +74,7 @@ def test_a_cell_holds_the_request_configs_evals_and_summary(results, data_file):
 
 def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file, tmp_path, capsys):
     folder = tmp_path / "bosa"
-    shutil.copytree(results / "sensitivity" / "hopper-50pct" / "bosa", folder)
+    shutil.copytree(results / "paper" / "sensitivity" / "hopper-50pct" / "bosa", folder)
     summary = (folder / "seed0" / "summary.json").read_bytes()
     t0 = time.perf_counter()
     got = train.run("bc", str(data_file), 0.5, seed=0, out=tmp_path / "run", sets=SETS, progress=False, ledger=folder)
@@ -110,32 +110,32 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
     for suite in ("table1", "ablations", "quadruped"):  # the same cells laid out as Table 1, the ablations, ...
-        shutil.copytree(root / "sensitivity", root / suite)
-    (root / "quadruped" / "filmstrips").mkdir()
+        shutil.copytree(root / "paper" / "sensitivity", root / "paper" / suite)
+    (root / "paper" / "quadruped" / "filmstrips").mkdir()
     for name, height in (("bosa", 30), ("spot", 20)):
-        Image.new("RGB", (120, height), "red").save(root / "quadruped" / "filmstrips" / f"{name}.png")
+        Image.new("RGB", (120, height), "red").save(root / "paper" / "quadruped" / "filmstrips" / f"{name}.png")
     reports = ledger_report.write(root)
-    summary = lambda task, run, seed: json.loads((root / "sensitivity" / task / run / f"seed{seed}" / "summary.json").read_text())
+    summary = lambda task, run, seed: json.loads((root / "paper" / "sensitivity" / task / run / f"seed{seed}" / "summary.json").read_text())
     for task in TASKS:
         for run in RUNS:
             for key in ("final_score", "last_k_mean"):
                 x = np.array([summary(task, run, s)[key] for s in (0, 1)])
-                assert f"{x.mean():.1f} ± {x.std():.1f} (2)" in (root / "sensitivity" / "report.md").read_text()
+                assert f"{x.mean():.1f} ± {x.std():.1f} (2)" in (root / "paper" / "sensitivity" / "report.md").read_text()
             x = np.array([summary(task, run, s)["final_score"] for s in (0, 1)])
-            row = next(r for r in reports[root / "sensitivity"] if r["task"] == task)
+            row = next(r for r in reports[root / "paper" / "sensitivity"] if r["task"] == task)
             assert row[run] == f"{x.mean():.1f} ± {x.std():.1f} (2)"
-    assert [r["task"] for r in reports[root / "table1"]] == ["hopper-50pct", "hopper-100pct"]
-    assert list(reports[root / "table1"][0]) == ["task", "SPOT mix", "BOSA"]  # the paper's column order
-    md = (root / "sensitivity" / "report.md").read_text()
+    assert [r["task"] for r in reports[root / "paper" / "table1"]] == ["hopper-50pct", "hopper-100pct"]
+    assert list(reports[root / "paper" / "table1"][0]) == ["task", "SPOT mix", "BOSA"]  # the paper's column order
+    md = (root / "paper" / "sensitivity" / "report.md").read_text()
     assert "tier paper, 20 updates" in md and "| P(BOSA > SPOT mix) | 2 |" in md and "IQM [95% CI]" in md
-    assert "\\begin{tabular}" in (root / "table1" / "report.tex").read_text()
+    assert "\\begin{tabular}" in (root / "paper" / "table1" / "report.tex").read_text()
     figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
     for suite, names in figures.items():
         for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *names]:
-            assert (root / suite / name).stat().st_size > 0
-    sheet = Image.open(root / "quadruped" / "filmstrips.png")
+            assert (root / "paper" / suite / name).stat().st_size > 0
+    sheet = Image.open(root / "paper" / "quadruped" / "filmstrips.png")
     assert sheet.size == (120, 50) and sheet.getpixel((5, 40)) == (255, 0, 0)  # both strips, one per row
-    assert "[filmstrips.png](filmstrips.png)" in (root / "quadruped" / "report.md").read_text()
+    assert "[filmstrips.png](filmstrips.png)" in (root / "paper" / "quadruped" / "report.md").read_text()
 
 
 def test_bootstrap_cis_hold_their_estimates_and_are_reproducible(results):
@@ -162,13 +162,13 @@ def test_readme_block_is_rendered_from_the_committed_ledger():
 
 def test_update_readme_rewrites_only_its_block(results, tmp_path):
     root = tmp_path / "results"
-    shutil.copytree(results / "sensitivity" / "hopper-50pct", root / "table1" / "hopper-mass-medium")  # as a development task
+    shutil.copytree(results / "paper" / "sensitivity" / "hopper-50pct", root / "cpu" / "table1" / "hopper-mass-medium")  # as a development task
     path = tmp_path / "README.md"
     path.write_text(f"# x\n\n## Results\n\n{ledger_report.README_START}\nold\n{ledger_report.README_END}\n\nafter\n")
     assert ledger_report.update_readme(path, root) and not ledger_report.update_readme(path, root)
     block = ledger_report.readme_block(path)
-    assert block == ledger_report.readme(root, tmp_path) and "[table1](results/table1/report.md)" in block
-    assert "| run | hopper-mass-medium | walker2d-joint-medium |" in block and "| table1: BOSA |" in block
+    assert block == ledger_report.readme(root, tmp_path) and "[cpu/table1](results/cpu/table1/report.md)" in block
+    assert "| run | hopper-mass-medium | walker2d-joint-medium |" in block and "| cpu/table1: BOSA |" in block
     assert "| task | SPOT mix | BOSA |" in block  # Table 1 in the paper's column order
     assert path.read_text().startswith("# x\n\n## Results\n\n") and path.read_text().endswith("\n\nafter\n")
 
@@ -185,6 +185,14 @@ def test_next_lists_cells_seed_major_and_marks_the_first_unfinished(results, dat
     listed = [(int(re.search(r"--seed (\d+)", line)[1]), re.search(r"/(hopper-\d+pct)/", line)[1]) for line in lines]
     assert listed == [(seed, task) for seed in (0, 1, 2) for task in TASKS for _ in RUNS]  # every task's seed 0 first
     assert [line.split()[0] for line in lines] == ["done"] * 8 + ["next"] * 2 + ["new"] * 2  # the next cell: 50pct, seed 2
+
+
+def test_another_tier_records_into_its_own_cells_and_run_folders(data_file, tmp_path):
+    spec = _spec(tmp_path, data_file)
+    (out, runs), (cpu_out, cpu_runs) = sweep.load(spec, ledger_root=tmp_path / "results"), sweep.load(spec, "cpu", tmp_path / "results")
+    assert cpu_out == out.with_name(out.name + "-cpu") and runs[0].ledger == tmp_path / "results" / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix"
+    assert [r.ledger.relative_to(tmp_path / "results" / "cpu") for r in cpu_runs] == [r.ledger.relative_to(tmp_path / "results" / "paper") for r in runs]
+    assert {r.tier for r in cpu_runs} == {"cpu"} and not {r.out for r in cpu_runs} & {r.out for r in runs}
 
 
 def test_task_filter_keeps_one_tasks_runs_and_rejects_unknown_ones(data_file, tmp_path):

@@ -92,6 +92,10 @@ class Dataset:
 
     def subset(self, fraction: float, seed: int = 0) -> Dataset:
         """A seeded random set of whole trajectories holding about `fraction` of the transitions."""
+        return self.take(self.subset_index(fraction, seed), subset={"fraction": fraction, "seed": seed})
+
+    def subset_index(self, fraction: float, seed: int = 0) -> np.ndarray:
+        """The rows `subset(fraction, seed)` keeps, in order (the rest are held out from a run)."""
         if not 0 < fraction <= 1:
             raise UserError(f"fraction must be in (0, 1], got {fraction}")
         bounds = self.episode_bounds()
@@ -102,8 +106,7 @@ class Dataset:
                 break
             chosen.append(i)
             total += bounds[i][1] - bounds[i][0]
-        index = np.concatenate([np.arange(*bounds[i]) for i in sorted(chosen)])
-        return self.take(index, subset={"fraction": fraction, "seed": seed})
+        return np.concatenate([np.arange(*bounds[i]) for i in sorted(chosen)])
 
     def normalization(self, eps: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
         """Observation mean and std (std + eps), as TD3+BC/SPOT normalise states."""
