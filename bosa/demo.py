@@ -3,7 +3,8 @@
 Target: 10% of a hopper-medium dataset; source: a hopper-mass-medium dataset (the foot's mass
 halved), both materialized from the shipped behavior-policy zoo. BOSA and SPOT train on the
 naive mix, SPOT also on the target data alone; all are evaluated in the target env. Finished
-runs are reused, so a second `bosa demo` only prints the table again.
+runs are reused, so a second `bosa demo` only prints the table again. Ten minutes are too few to
+show the paper's effect, so the demo says so and prints the results ledger's numbers beside its own.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class DemoConfig:
     seed: int = 0
 
 
+LEDGER = Path(__file__).parent.parent / "results"  # the repository's results ledger (an editable install has it)
 FULL_RUN = (
     "bosa train --algo bosa --target hopper-medium --target-fraction 0.1 "
     "--source hopper-mass-medium --steps 1000000 --seed 0"
@@ -100,4 +102,21 @@ def run(out: Path = Path("runs/demo"), cfg: DemoConfig = DemoConfig(), console=N
     path = out / "learning_curves.png"
     report.plot(results, path, f"{cfg.env}: 10% target + {cfg.source} source (short budget)")
     console.print(f"learning curves: {path}")
+    console.print(
+        "This budget shows the pipeline, not the paper's effect: BOSA's transition ensemble and critics need far more "
+        "steps than 10 minutes give (docs/validation.md), so its score here says little about BOSA."
+    )
+    _print_ledger(console)
     return results
+
+
+def _print_ledger(console, root: Path = LEDGER):
+    """The results ledger's development-task numbers (bosa's own, at a full tier), beside the demo's."""
+    from bosa import ledger_report
+
+    dev, rows = ledger_report.development(root) if root.is_dir() else ([], [])
+    if not rows:
+        console.print(f"The results ledger ({root}) holds no development-task runs here; `bosa report results` shows it where it does.")
+        return
+    console.print(f"The results ledger ({root}), {ledger_report.caption(dev, 'final score on the development tasks')}", soft_wrap=True)
+    console.print(report.markdown(rows), markup=False)

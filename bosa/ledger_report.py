@@ -298,6 +298,19 @@ def write(root: str | Path) -> dict[Path, list[dict]]:
     return {folder: write_suite(folder, cells) for folder, cells in sorted(found.items())}
 
 
+def development(root: str | Path) -> tuple[list[Cell], list[dict]]:
+    """The development tasks' cells of every suite below `root`, and their table: a row per suite
+    (`TIER/SUITE`) and run, a column per task, `mean ± std (n)` of the final score."""
+    found = {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
+    dev = [c for _, cells in found.values() for c in cells if c.task in DEVELOPMENT]
+    rows = [
+        {"run": f"{name}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}
+        for name, (folder, cells) in found.items() for run, label in columns(folder.name, cells).items()
+        if any(c.run == run and c.task in DEVELOPMENT for c in cells)
+    ]  # fmt: skip
+    return dev, rows
+
+
 def readme(root: str | Path, base: str | Path = ".") -> str:
     """The README's results block: the development tasks over every suite's runs, Table 1's
     tasks, and links to each suite's report (paths relative to `base`, the README's folder)."""
@@ -308,13 +321,8 @@ def readme(root: str | Path, base: str | Path = ".") -> str:
             "sweeps/table1.toml --tier cpu --ledger results --next 1` trains Table 1's next task at one seed into it.\n"
         )
     parts = []
-    dev = [c for _, cells in found.values() for c in cells if c.task in DEVELOPMENT]
-    if dev:
-        rows = [
-            {"run": f"{name}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}
-            for name, (folder, cells) in found.items() for run, label in columns(folder.name, cells).items()
-            if any(c.run == run and c.task in DEVELOPMENT for c in cells)
-        ]  # fmt: skip
+    dev, rows = development(root)
+    if rows:
         parts.append(f"{caption(dev, 'The development tasks: final score')}\n\n{report.markdown(rows)}")
     for name, (folder, cells) in found.items():
         if folder.name == "table1":

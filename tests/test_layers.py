@@ -22,7 +22,8 @@ FLOORS = [
     {"engine"},
     {"ledger"},
     {"train", "report", "render"},
-    {"sweep", "bench", "demo", "ledger_report"},
+    {"sweep", "bench", "ledger_report"},
+    {"demo"},  # prints the results ledger's numbers beside its own
     {"cli"},
 ]
 FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}

@@ -173,6 +173,22 @@ def test_update_readme_rewrites_only_its_block(results, tmp_path):
     assert path.read_text().startswith("# x\n\n## Results\n\n") and path.read_text().endswith("\n\nafter\n")
 
 
+def test_demo_prints_the_ledgers_development_numbers_beside_its_own(results, tmp_path):
+    from rich.console import Console
+
+    from bosa import demo
+
+    root = tmp_path / "results"
+    shutil.copytree(results / "paper" / "sensitivity" / "hopper-50pct", root / "cpu" / "table1" / "hopper-mass-medium")
+    console = Console(record=True, width=200)
+    demo._print_ledger(console, root)
+    text = console.export_text()
+    x = np.array([json.loads((root / "cpu" / "table1" / "hopper-mass-medium" / "bosa" / f"seed{s}" / "summary.json").read_text())["final_score"] for s in (0, 1)])
+    assert "| cpu/table1: BOSA |" in text and f"{x.mean():.1f} ± {x.std():.1f} (2)" in text and "tier paper" in text
+    demo._print_ledger(console, tmp_path / "empty")
+    assert "holds no development-task runs" in console.export_text()
+
+
 def test_next_lists_cells_seed_major_and_marks_the_first_unfinished(results, data_file, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
