@@ -89,6 +89,27 @@ def test_medium_matches_d4rl_lengths_returns_or_the_base_env_fraction(monkeypatc
     assert how["base_env_fraction_of_expert"] == 0.4 and medium["step"] == 40  # 0.4 * 3000 = 1200
 
 
+def test_replay_ends_at_d4rls_episode_count_or_the_base_env_return_fraction(tmp_path, monkeypatch):
+    """The medium-replay rule on a synthetic buffer: 10-step episodes whose return grows with time."""
+    n = 30_000
+    t = np.arange(n)
+    ends = (t + 1) % 10 == 0
+    np.savez(tmp_path / f"buffer-{n}.npz", obs=np.zeros((n, 1), np.float32), rew=(t / 3000).astype(np.float32), terminal=ends, timeout=np.zeros(n, bool))
+    curve = [{"step": s, "return_mean": 0.0} for s in range(1000, n + 1, 1000)]
+    end, how = collect._replay_end("hopper", tmp_path, curve, 25_000, 30_000, 100.0)
+    assert end == 20_000 and how == {"d4rl_episodes": 2041, "buffer_episodes": 2000}  # hopper-medium-replay-v2: 2041
+    end, _ = collect._replay_end("hopper", tmp_path, curve, 25_000, 12_000, 100.0)
+    assert end == 12_000  # no later than the expert
+    base = {"replay": {"episode_return_mean": 250.0}, "expert": {"stochastic_return_mean": 1000.0}}
+    monkeypatch.setattr(collect, "_require_manifest", lambda variant: base)
+    mean_return = lambda s: (t[:s] / 3000).reshape(-1, 10).sum(1).mean()  # the prefix's mean episode return
+    end, how = collect._replay_end("hopper-mass", tmp_path, curve, 25_000, 30_000, 120.0)
+    assert how["base_env_fraction_of_expert"] == 0.25 and end == min((c["step"] for c in curve), key=lambda s: abs(mean_return(s) - 30.0))
+    assert 17_000 <= end <= 19_000  # a prefix whose mean return is 30 = 0.25 * 120
+    base["replay"]["episode_return_mean"] = None  # a base export without the figure: the medium step
+    assert collect._replay_end("hopper-mass", tmp_path, curve, 25_000, 30_000, 120.0) == (25_000, {"medium_step": 25_000})
+
+
 def test_data_make_is_deterministic_with_complete_card(zoo_env, tmp_path, monkeypatch, capsys):
     path = collect.make("hopper-medium", size=1500, seed=3)
     first = collect.load_named("hopper-medium", size=1500, seed=3)

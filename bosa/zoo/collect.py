@@ -17,7 +17,9 @@ holding the sha256 of every file; a file whose hash does not match is refused.
   base env's medium does.
 * ``replay-XX``: up to K snapshots that regenerate a medium-replay-like buffer. The true buffer
   holds ``start_steps`` uniform-random transitions, then transitions from every policy iterate
-  up to the medium snapshot. We split ``[start_steps, medium_step)`` into K equal intervals;
+  up to its end (`REPLAY_RULE`: D4RL's is the medium snapshot; bosa's SAC reaches medium later
+  than D4RL's did, so a base env's buffer ends where it holds D4RL's episode count, and a shifted
+  variant's at the base env's return fraction). We split ``[start_steps, end)`` into K equal intervals;
   each interval's share of transitions is collected (sampled actions) by one snapshot: among
   the snapshots within one snapshot period of the interval, the one whose sampled-action return
   (10 episodes) is closest to the mean return of the true buffer's episodes in that interval
@@ -68,6 +70,13 @@ MEDIUM_RULE = (
     "length closest to D4RL's; in a base env whose episodes all reach the limit, the first snapshot "
     "whose training-time return is >= 1/3 of the expert's; in a shifted variant, the one whose "
     "sampled-action return as a fraction of its expert's is closest to its base env's medium's"
+)
+REPLAY_RULE = (
+    "medium-replay = the SAC run's replay buffer up to a snapshot step no later than the expert's: in "
+    "a base env with D4RL's episode count, the step whose buffer holds the count closest to D4RL's; "
+    "in a shifted variant, the step whose buffer episodes' mean return, as a fraction of its "
+    "expert's sampled return, is closest to its base env's; without the buffer or a reference, the "
+    "medium step (D4RL's own definition)"
 )
 MEDIUM_EPISODES = 20  # sampled-action episodes per candidate snapshot when matching the medium
 MAX_EPISODE_STEPS = 1000
@@ -480,8 +489,9 @@ def export(variant: str, run_dir=None, out_dir=None, k: int = 8, log=print) -> d
     medium, expert, matched = _pick(variant, curve, sampled)
     snap = lambda c: run / "snapshots" / f"step{c['step']:07d}.npz"
 
-    # replay segments: uniform random first, then K intervals up to the medium step
-    m_step, start = medium["step"], min(cfg["start_steps"], medium["step"])
+    # replay segments: uniform random first, then K intervals up to the replay's end (`REPLAY_RULE`)
+    m_step, replay_matched = _replay_end(variant, run, curve, medium["step"], expert["step"], sampled_return(expert["step"]))
+    start = min(cfg["start_steps"], m_step)
     steps = [c["step"] for c in curve if 0 < c["step"] <= m_step]
     edges = np.linspace(start, m_step, k + 1)
     true = _true_buffer(run, m_step)
@@ -538,6 +548,7 @@ def export(variant: str, run_dir=None, out_dir=None, k: int = 8, log=print) -> d
         "training_seed": cfg["seed"],
         "config": cfg,
         "rule": MEDIUM_RULE,
+        "replay_rule": REPLAY_RULE,
         "medium_matched": matched,
         "evaluation": "returns over 10 episodes (eval seeds disjoint from training) of the float16 "
         "weights: deterministic (tanh of the mean) and stochastic (sampled, as datasets are)",
@@ -545,6 +556,8 @@ def export(variant: str, run_dir=None, out_dir=None, k: int = 8, log=print) -> d
         "expert": info(expert, "expert.npz"),
         "replay": {
             "size": m_step,
+            "end_matched": replay_matched,
+            "episode_return_mean": None if true is None else float(_episode_returns(true["rew"], true["terminal"] | true["timeout"]).mean()),
             "segments": segments,
             "note": (
                 f"approximates the SAC replay buffer up to step {m_step}: {start} uniform-random "
@@ -561,8 +574,37 @@ def export(variant: str, run_dir=None, out_dir=None, k: int = 8, log=print) -> d
     return man
 
 
+def _replay_end(variant: str, run: Path, curve: list[dict], medium_step: int, expert_step: int, expert_return: float) -> tuple[int, dict]:
+    """(the step the medium-replay buffer ends at, what it was matched to) by `REPLAY_RULE`."""
+    base, shifts = envs.parse_variant(variant)
+    ref = reference.d4rl_reference(f"{base}-medium-replay")
+    base_replay = (_require_manifest(base).get("replay", {}), _require_manifest(base)["expert"]) if shifts else None
+    if shifts and base_replay[0].get("episode_return_mean") is None:
+        return medium_step, {"medium_step": medium_step}
+    if not shifts and (ref is None or ref.get("episodes") is None):
+        return medium_step, {"medium_step": medium_step}
+    kept = max((int(p.stem.split("-")[1]) for p in run.glob("buffer-*.npz")), default=0)
+    true = _true_buffer(run, min(expert_step, kept)) if kept else None
+    if true is None:
+        return medium_step, {"medium_step": medium_step}
+    ends = np.flatnonzero(true["terminal"] | true["timeout"]) + 1
+    candidates = [c["step"] for c in curve if 0 < c["step"] <= len(true["rew"])]
+
+    def episodes(s):  # complete episodes in the buffer's first s rows, and a cut-off last one
+        done = int(np.searchsorted(ends, s, side="right"))
+        return done + int(s > (ends[done - 1] if done else 0))
+
+    if not shifts:
+        end = min(candidates, key=lambda s: abs(episodes(s) - ref["episodes"]))
+        return end, {"d4rl_episodes": ref["episodes"], "buffer_episodes": episodes(end)}
+    fraction = base_replay[0]["episode_return_mean"] / base_replay[1]["stochastic_return_mean"]
+    mean_return = lambda s: float(_episode_returns(true["rew"][:s], (true["terminal"] | true["timeout"])[:s]).mean())
+    end = min(candidates, key=lambda s: abs(mean_return(s) - fraction * expert_return))
+    return end, {"base_env_fraction_of_expert": fraction, "buffer_return_goal": fraction * expert_return, "buffer_return": mean_return(end)}
+
+
 def _true_buffer(run: Path, m_step: int) -> dict | None:
-    """The run's real replay buffer up to the medium step (D4RL's medium-replay), if kept."""
+    """The run's real replay buffer up to step `m_step` (D4RL's medium-replay), if kept."""
     buffers = sorted(run.glob("buffer-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
     if not buffers or int(buffers[-1].stem.split("-")[1]) < m_step:
         return None
