@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from bosa import a1, envs
+from bosa.errors import UserError
 from bosa.evaluate import normalized_score
 from bosa.zoo import collect
 
@@ -122,6 +123,10 @@ def test_no_visual_assets_remain():
     assert "trunk_A1" not in [model.texture(i).name for i in range(model.ntex)]
 
 
-def test_normalized_score_waits_for_the_expert_reference_and_no_dataset_is_offered():
+def test_normalized_score_waits_for_the_expert_reference_and_only_random_data_is_offered():
     assert np.isnan(normalized_score("a1-joint", 100.0))
-    assert not [r for r in collect.list_names() if r["name"].startswith("a1")]
+    rows = {r["name"]: r["available"] for r in collect.list_names() if r["name"].startswith("a1")}
+    assert len(rows) == 10 and {n for n, ok in rows.items() if ok == "yes"} == {"a1-random", "a1-joint-random"}
+    assert collect.default_size("a1", "medium-expert") == 30_000 and collect.default_size("a1-joint", "medium-expert") == 2_000_000
+    with pytest.raises(UserError, match="`bosa zoo train a1`, then `bosa zoo export a1`"):
+        collect.load_named("a1-medium-expert")
