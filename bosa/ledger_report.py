@@ -5,7 +5,8 @@ folder: a table of the runs' final scores and one of the mean of their last K ev
 = tasks and columns = runs (the paper's order where it has one), each cell `mean ± std (n)` over
 the seeds (population std); then aggregates over tasks of each run's final scores: the
 interquartile mean (IQM), the optimality gap (below 100 normalized) and P(BOSA > SPOT on the mix),
-each with a 95% stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of the statistical
+and per task BOSA's paired difference to SPOT on the mix and on the target alone, each with a 95%
+stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of the statistical
 precipice", 2021): a replicate resamples each task's seeds with replacement and keeps every task.
 The bootstrap draws from a fixed seed, so a report is reproducible. PNGs beside them: learning
 curves per task, and the figures of the ablations (percent difference to the full BOSA) and of
@@ -148,6 +149,25 @@ def aggregates(cells: list[Cell], suite: str) -> tuple[list[dict], list[dict]]:
     return rows, poi
 
 
+def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
+    """Per task, BOSA's final score minus SPOT's on the mix and on the target alone at the seeds
+    both ran (paired: a seed shares the phases' keys), with a 95% bootstrap CI over those seeds."""
+    by_seed: dict[tuple[str, str], dict[int, float]] = {}
+    for c in cells:
+        by_seed.setdefault((c.task, c.run), {})[c.seed] = float(c.summary["final_score"])
+    labels, rows = columns(suite, cells), []
+    for task in tasks(cells):
+        bosa = by_seed.get((task, "bosa"), {})
+        for other in ("spot-mix", "spot-target"):
+            theirs = by_seed.get((task, other), {})
+            seeds = sorted(set(bosa) & set(theirs))
+            if seeds:
+                d = np.array([bosa[k] - theirs[k] for k in seeds])
+                estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
+                rows.append({"task": task, "difference": f"BOSA − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
+    return rows
+
+
 def curves(cells: list[Cell], folder: Path, suite: str) -> list[Path]:
     """One PNG per task: normalized score vs updates, mean ± std over seeds, a line per run."""
     written = []
@@ -276,11 +296,13 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
     k = ", ".join(str(n) for n in sorted({int(c.summary["k"]) for c in cells}))
     final, last = table(cells, suite), table(cells, suite, "last_k_mean")
     runs, poi = aggregates(cells, suite)
+    diffs = paired_differences(cells, suite)
     ci = f"95% stratified bootstrap CIs ({REPS} replicates, seed {SEED})"
     parts = [
         (final, caption(cells, "Final score")), (last, caption(cells, f"Mean of the last {k} evaluations")),
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
+        *([(diffs, f"Per task, BOSA's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]
     md = [f"# {suite}\n"] + [f"{text}\n\n{report.markdown(rows)}" for rows, text in parts]

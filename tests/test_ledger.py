@@ -129,6 +129,10 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     md = (root / "paper" / "sensitivity" / "report.md").read_text()
     assert "tier paper, 20 updates" in md and "| P(BOSA > SPOT mix) | 2 |" in md and "IQM [95% CI]" in md
     assert "\\begin{tabular}" in (root / "paper" / "table1" / "report.tex").read_text()
+    rows = ledger_report.paired_differences(ledger_report.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1")
+    assert [(r["task"], r["difference"], r["seeds"]) for r in rows] == [(t, "BOSA − SPOT mix", "2") for t in TASKS]
+    d = np.array([summary("hopper-50pct", "bosa", s)["final_score"] - summary("hopper-50pct", "spot-mix", s)["final_score"] for s in (0, 1)])
+    assert rows[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "BOSA − SPOT mix" in (root / "paper" / "table1" / "report.md").read_text()
     figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
     for suite, names in figures.items():
         for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *names]:
