@@ -1,6 +1,6 @@
 """`bosa report RESULTS`: the paper's tables and figures from the results ledger (`bosa.ledger`).
 
-Each suite (`RESULTS/<suite>/<task>/<run>/seed<k>/`) gets `report.md` and `report.tex` in its
+Each suite (`RESULTS/<tier>/<suite>/<task>/<run>/seed<k>/`) gets `report.md` and `report.tex` in its
 folder: a table of the runs' final scores and one of the mean of their last K evaluations, rows
 = tasks and columns = runs (the paper's order where it has one), each cell `mean ± std (n)` over
 the seeds (population std); then aggregates over tasks of each run's final scores: the
@@ -320,10 +320,15 @@ def write(root: str | Path) -> dict[Path, list[dict]]:
     return {folder: write_suite(folder, cells) for folder, cells in sorted(found.items())}
 
 
+def _named(root: str | Path) -> dict[str, tuple[Path, list[Cell]]]:
+    """`suites(root)` keyed by each suite folder's path below `root` (`cpu/table1`)."""
+    return {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
+
+
 def development(root: str | Path) -> tuple[list[Cell], list[dict]]:
     """The development tasks' cells of every suite below `root`, and their table: a row per suite
     (`TIER/SUITE`) and run, a column per task, `mean ± std (n)` of the final score."""
-    found = {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
+    found = _named(root)
     dev = [c for _, cells in found.values() for c in cells if c.task in DEVELOPMENT]
     rows = [
         {"run": f"{name}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}
@@ -336,7 +341,7 @@ def development(root: str | Path) -> tuple[list[Cell], list[dict]]:
 def readme(root: str | Path, base: str | Path = ".") -> str:
     """The README's results block: the development tasks over every suite's runs, Table 1's
     tasks, and links to each suite's report (paths relative to `base`, the README's folder)."""
-    found = {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
+    found = _named(root)
     if not found:
         return (
             f"The results ledger (`{Path(os.path.relpath(root, base)).as_posix()}/`) holds no cells yet: `bosa sweep "
