@@ -61,7 +61,7 @@ def holds(cell: Path, wanted: dict) -> bool:
     return path.exists() and summary.exists() and json.loads(path.read_text()) == json.loads(json.dumps(wanted))
 
 
-def _commit() -> str:
+def code_commit() -> str:
     """The code's git commit (with `+dirty` for uncommitted changes), or bosa's version outside git."""
     root = Path(bosa.__file__).parent.parent
     try:
@@ -78,8 +78,9 @@ def scores(evals: list[dict], k: int = LAST_K) -> tuple[float, float]:
     return values[-1], sum(values[-k:]) / len(values[-k:])
 
 
-def write(run_dir: Path, cell: Path, wanted: dict) -> dict:
-    """Record the finished run in `run_dir` as ledger cell `cell`; returns its summary."""
+def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) -> dict:
+    """Record the finished run in `run_dir` as ledger cell `cell`; returns its summary. `commit`
+    is the code the run trained with (`code_commit()` when it started; default: now)."""
     from bosa.zoo import provenance
 
     run_dir = Path(run_dir)
@@ -90,7 +91,7 @@ def write(run_dir: Path, cell: Path, wanted: dict) -> dict:
     summary = {
         "final_score": final, "last_k_mean": last_k, "k": min(LAST_K, len(evals)), "evaluations": len(evals),
         "steps": result["steps"], "wall_s": result["wall_s"], "reused_phases": result["reused_phases"],
-        "tier": record["train"].get("tier", "paper"), "commit": _commit(), "data_sha256": record["data"]["sha256"],
+        "tier": record["train"].get("tier", "paper"), "commit": commit or code_commit(), "data_sha256": record["data"]["sha256"],
         "machine": provenance.machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
     cell.mkdir(parents=True, exist_ok=True)

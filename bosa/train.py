@@ -59,6 +59,7 @@ def run(
     quick_sets = plan.quick_sets(algos.get(algo, sets)) if quick else []
     user_sets, sets = list(sets), [*quick_sets, *sets]
     wanted = bosa_ledger.request(algo, target, target_fraction, sources, sets, tier, seed, env)
+    commit = bosa_ledger.code_commit() if ledger is not None else None  # the code this run trains with
     if ledger is not None and bosa_ledger.holds(bosa_ledger.cell_dir(ledger, seed), wanted):
         print(f"in the ledger already: {bosa_ledger.cell_dir(ledger, seed)}", file=sys.stderr)
         return bosa_ledger.cell_dir(ledger, seed)
@@ -92,7 +93,7 @@ def run(
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}
     engine.train(algorithm, mixed, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases, phases_from)
     if ledger is not None:
-        summary = bosa_ledger.write(out, bosa_ledger.cell_dir(ledger, seed), wanted)
+        summary = bosa_ledger.write(out, bosa_ledger.cell_dir(ledger, seed), wanted, commit)
         print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} (final score {summary['final_score']:.1f})", file=sys.stderr)
     return out
 
