@@ -578,8 +578,8 @@ def _replay_end(variant: str, run: Path, curve: list[dict], medium_step: int, ex
     """(the step the medium-replay buffer ends at, what it was matched to) by `REPLAY_RULE`."""
     base, shifts = envs.parse_variant(variant)
     ref = reference.d4rl_reference(f"{base}-medium-replay")
-    base_replay = (_require_manifest(base).get("replay", {}), _require_manifest(base)["expert"]) if shifts else None
-    if shifts and base_replay[0].get("episode_return_mean") is None:
+    base_manifest = _require_manifest(base) if shifts else None
+    if shifts and base_manifest.get("replay", {}).get("episode_return_mean") is None:
         return medium_step, {"medium_step": medium_step}
     if not shifts and (ref is None or ref.get("episodes") is None):
         return medium_step, {"medium_step": medium_step}
@@ -597,7 +597,7 @@ def _replay_end(variant: str, run: Path, curve: list[dict], medium_step: int, ex
     if not shifts:
         end = min(candidates, key=lambda s: abs(episodes(s) - ref["episodes"]))
         return end, {"d4rl_episodes": ref["episodes"], "buffer_episodes": episodes(end)}
-    fraction = base_replay[0]["episode_return_mean"] / base_replay[1]["stochastic_return_mean"]
+    fraction = base_manifest["replay"]["episode_return_mean"] / base_manifest["expert"]["stochastic_return_mean"]
     mean_return = lambda s: float(_episode_returns(true["rew"][:s], (true["terminal"] | true["timeout"])[:s]).mean())
     end = min(candidates, key=lambda s: abs(mean_return(s) - fraction * expert_return))
     return end, {"base_env_fraction_of_expert": fraction, "buffer_return_goal": fraction * expert_return, "buffer_return": mean_return(end)}
