@@ -300,7 +300,7 @@ def sweep_cmd(
         upcoming = set(map(id, sweep.next_cells(runs, next_))) if next_ is not None else set()
         for r in runs:
             status, progress = r.status(), r.progress()
-            mark = "next " if id(r) in upcoming and status != "done" else ""
+            mark = "next " if id(r) in upcoming and status not in ("done", "copy") else ""
             console.print(f"{mark}{status:8} {r.out}{f' ({progress})' if progress else ''}: bosa train {' '.join(r.command())}", soft_wrap=True)
         return
     # SIGTERM (kill, pkill) unwinds like Ctrl-C, so the sweep stops the runs it started

@@ -10,7 +10,9 @@ A cell of the ledger is one run at one seed::
                        data sha256, machine
 
 Checkpoints never enter it. A cell whose `request.json` equals a new request is done: `bosa train
---ledger` and `bosa sweep --ledger` skip it. The request names the data by its recipe (zoo names
+--ledger` and `bosa sweep --ledger` skip it, and a cell of another suite of the same tier with an
+equal request is copied rather than trained again (one run can fill a column of two suites, e.g.
+SPOT on the mix in Table 1 and in the development suite). The request names the data by its recipe (zoo names
 or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`), not by its rows'
 sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines add up, a
 re-exported zoo variant makes its cells stale, and `summary.json` keeps each one's sha256 to pair
@@ -59,6 +61,24 @@ def holds(cell: Path, wanted: dict) -> bool:
     """Whether `cell` is finished with exactly this request."""
     path, summary = cell / "request.json", cell / "summary.json"
     return path.exists() and summary.exists() and json.loads(path.read_text()) == json.loads(json.dumps(wanted))
+
+
+def find(tier_root: str | Path, wanted: dict) -> Path | None:
+    """A finished cell below `tier_root` (`results/<tier>`) with exactly this request, if any."""
+    return next((c for c in cells(tier_root) if holds(c, wanted)), None)
+
+
+def copy_cell(source: Path, cell: Path) -> dict:
+    """Record in `cell` the run that `source` records (an equal request); its summary names the
+    original in `copy_of`, so a table can count the run once. Returns the summary."""
+    summary = json.loads((source / "summary.json").read_text())
+    summary.setdefault("copy_of", source.relative_to(source.parents[4]).as_posix())  # a copy's copy names the original
+    cell.mkdir(parents=True, exist_ok=True)
+    for name in ("evals.csv", "config.json"):
+        shutil.copyfile(source / name, cell / name)
+    checkpoint.atomic_write_json(cell / "summary.json", summary)
+    shutil.copyfile(source / "request.json", cell / "request.json")  # last: a cell without it is not done
+    return summary
 
 
 def code_commit() -> str:

@@ -5,9 +5,9 @@ folder: a table of the runs' final scores and one of the mean of their last K ev
 = tasks and columns = runs (the paper's order where it has one), each cell `mean ± std (n)` over
 the seeds (population std); then aggregates over tasks of each run's final scores: the
 interquartile mean (IQM), the optimality gap (below 100 normalized) and P(BOSA > SPOT on the mix),
-and per task BOSA's paired difference to SPOT on the mix and on the target alone, each with a 95%
-stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of the statistical
-precipice", 2021): a replicate resamples each task's seeds with replacement and keeps every task.
+and per task each BOSA run's (a variant's too) paired difference to SPOT on the mix and on the
+target alone, each with a 95% stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of
+the statistical precipice", 2021): a replicate resamples each task's seeds with replacement and keeps every task.
 The bootstrap draws from a fixed seed, so a report is reproducible. PNGs beside them: learning
 curves per task, and the figures of the ablations (percent difference to the full BOSA) and of
 the sensitivity study (score vs target fraction, score vs exp(threshold)), and the quadruped's
@@ -37,6 +37,7 @@ LAYOUT = {  # the paper's columns: run name -> label, in its order
     "table1": {"spot-target": "SPOT 10%", "spot-mix": "SPOT mix", "bosa": "BOSA", "spot-full-target": "SPOT 100%"},
     "table2": {"finetune": "Finetune", "dara-bcq": "DARA-BCQ", "dara-cql": "DARA-CQL", "dara-mopo": "DARA-MOPO", "mabe": "MABE", "bosa": "BOSA"},
     "quadruped": {"bc": "BC", "spot": "SPOT", "dara": "DARA", "bosa": "BOSA"},
+    "development": {"spot-target": "SPOT 10%", "spot-mix": "SPOT mix", "bosa": "BOSA"},
 }  # fmt: skip
 DEVELOPMENT = ("hopper-mass-medium", "walker2d-joint-medium")  # the README's first table
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
@@ -49,6 +50,7 @@ class Cell:
     seed: int
     summary: dict
     folder: Path
+    algo: str  # the request's algorithm
 
 
 def suites(root: str | Path) -> dict[Path, list[Cell]]:
@@ -56,8 +58,8 @@ def suites(root: str | Path) -> dict[Path, list[Cell]]:
     ledger or one suite of it."""
     found: dict[Path, list[Cell]] = {}
     for c in ledger.cells(root):
-        summary = json.loads((c / "summary.json").read_text())
-        found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c))
+        summary, algo = json.loads((c / "summary.json").read_text()), json.loads((c / "request.json").read_text())["algo"]
+        found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
     return found
 
 
@@ -150,21 +152,24 @@ def aggregates(cells: list[Cell], suite: str) -> tuple[list[dict], list[dict]]:
 
 
 def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
-    """Per task, BOSA's final score minus SPOT's on the mix and on the target alone at the seeds
-    both ran (paired: a seed shares the phases' keys), with a 95% bootstrap CI over those seeds."""
+    """Per task and BOSA run (a variant's too), its final score minus SPOT's on the mix and on the
+    target alone at the seeds both ran (paired: a seed shares the phases' keys), with a 95%
+    bootstrap CI over those seeds."""
     by_seed: dict[tuple[str, str], dict[int, float]] = {}
     for c in cells:
         by_seed.setdefault((c.task, c.run), {})[c.seed] = float(c.summary["final_score"])
     labels, rows = columns(suite, cells), []
+    variants = [run for run in labels if run == "bosa" or any(c.run == run and c.algo == "bosa" for c in cells)]
     for task in tasks(cells):
-        bosa = by_seed.get((task, "bosa"), {})
-        for other in ("spot-mix", "spot-target"):
-            theirs = by_seed.get((task, other), {})
-            seeds = sorted(set(bosa) & set(theirs))
-            if seeds:
-                d = np.array([bosa[k] - theirs[k] for k in seeds])
-                estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
-                rows.append({"task": task, "difference": f"BOSA − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
+        for run in variants:
+            mine = by_seed.get((task, run), {})
+            for other in ("spot-mix", "spot-target"):
+                theirs = by_seed.get((task, other), {})
+                seeds = sorted(set(mine) & set(theirs))
+                if seeds:
+                    d = np.array([mine[k] - theirs[k] for k in seeds])
+                    estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
+                    rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
     return rows
 
 
@@ -302,7 +307,7 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
         (final, caption(cells, "Final score")), (last, caption(cells, f"Mean of the last {k} evaluations")),
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
-        *([(diffs, f"Per task, BOSA's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
+        *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]
     md = [f"# {suite}\n"] + [f"{text}\n\n{report.markdown(rows)}" for rows, text in parts]
@@ -327,8 +332,9 @@ def _named(root: str | Path) -> dict[str, tuple[Path, list[Cell]]]:
 
 def development(root: str | Path) -> tuple[list[Cell], list[dict]]:
     """The development tasks' cells of every suite below `root`, and their table: a row per suite
-    (`TIER/SUITE`) and run, a column per task, `mean ± std (n)` of the final score."""
-    found = _named(root)
+    (`TIER/SUITE`) and run, a column per task, `mean ± std (n)` of the final score. A copied cell
+    (`bosa.ledger.copy_cell`) counts once, in the suite that trained it."""
+    found = {name: (folder, [c for c in cells if "copy_of" not in c.summary]) for name, (folder, cells) in _named(root).items()}
     dev = [c for _, cells in found.values() for c in cells if c.task in DEVELOPMENT]
     rows = [
         {"run": f"{name}: {label}", **{t: mean_std_n(values(cells).get((t, run))) for t in DEVELOPMENT}}

@@ -89,12 +89,16 @@ class Run:
 
     def status(self) -> str:
         """running (another process trains it now), done (finished with this run's steps, or in
-        the ledger with this request), partial (started or shorter), or new."""
+        the ledger with this request), copy (another suite's cell of the ledger holds this
+        request), partial (started or shorter), or new."""
         if runlock.holder(self.out) is not None:
             return "running"
         if self.ledger is not None:
-            done = ledger.holds(ledger.cell_dir(self.ledger, self.seed), self.request())
-            return "done" if done else "partial" if (self.out / "config.json").exists() else "new"
+            if ledger.holds(ledger.cell_dir(self.ledger, self.seed), self.request()):
+                return "done"
+            if self.same_cell() is not None:
+                return "copy"
+            return "partial" if (self.out / "config.json").exists() else "new"
         result = self.out / "result.json"
         if result.exists() and (self.steps is None or json.loads(result.read_text())["steps"] == self.steps):
             return "done"
@@ -114,6 +118,11 @@ class Run:
         evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step_label(int(last_eval['step']))}" if last_eval else ""
         return ", ".join(parts) + evaluated
 
+
+    def same_cell(self) -> Path | None:
+        """Another cell of the ledger with this run's request (`ledger.find` above SUITE/TASK/RUN: its tier
+        folder, or the whole ledger for a run without a task; the request names the tier)."""
+        return ledger.find(self.ledger.parents[2], self.request()) if self.ledger is not None else None
 
     def request(self) -> dict:
         """What the ledger compares (`bosa.ledger.request`), as `bosa train` builds it."""
@@ -228,8 +237,8 @@ def cells(runs: list[Run]) -> list[list[Run]]:
 
 
 def next_cells(runs: list[Run], n: int) -> list[Run]:
-    """The runs of the first `n` cells that are not done."""
-    todo = [cell for cell in cells(runs) if any(r.status() != "done" for r in cell)]
+    """The runs of the first `n` cells that hold a run to train (not done, not a copy)."""
+    todo = [cell for cell in cells(runs) if any(r.status() not in ("done", "copy") for r in cell)]
     return [r for cell in todo[:n] for r in cell]
 
 
@@ -362,6 +371,11 @@ def run(
         raise UserError(f"--workers must be >= 1, got {workers}")
     out, runs = load(spec_path, tier, ledger_root)
     runs = select(runs, only, seeds, tasks)
+    for r in runs:
+        same = r.same_cell() if r.status() == "copy" else None
+        if same is not None:
+            ledger.copy_cell(same, ledger.cell_dir(r.ledger, r.seed))
+            log(f"copy  {r.name} seed {r.seed}: the same request is in the ledger at {same}")
     if next_cells_n is not None:
         runs = next_cells(runs, next_cells_n)
     todo = [r for r in runs if r.status() != "done"]

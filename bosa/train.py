@@ -46,7 +46,8 @@ def run(
 
     `tier` names the phases' budgets (`bosa.engine.tiers`). With `ledger` (a run's folder in the
     results ledger, `results/<tier>/<suite>/<task>/<run>`), a run whose cell already holds this request
-    is skipped, and a finished run is recorded there (`bosa.ledger`)."""
+    is skipped, one that another cell of the tier holds is copied from it, and a finished run is
+    recorded there (`bosa.ledger`)."""
     stored, base = out / "config.json" if out else None, None
     if resume and algo is None and target is None and stored and stored.exists():
         base = json.loads(stored.read_text())
@@ -62,6 +63,11 @@ def run(
     commit = bosa_ledger.code_commit() if ledger is not None else None  # the code this run trains with
     if ledger is not None and bosa_ledger.holds(bosa_ledger.cell_dir(ledger, seed), wanted):
         print(f"in the ledger already: {bosa_ledger.cell_dir(ledger, seed)}", file=sys.stderr)
+        return bosa_ledger.cell_dir(ledger, seed)
+    same = bosa_ledger.find(Path(ledger).parents[2], wanted) if ledger is not None else None
+    if same is not None:
+        bosa_ledger.copy_cell(same, bosa_ledger.cell_dir(ledger, seed))
+        print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} copies {same} (the same request)", file=sys.stderr)
         return bosa_ledger.cell_dir(ledger, seed)
     algorithm = algos.get(algo, sets)
     engine.resolve(algorithm, sets)  # reject bad --set before loading any data

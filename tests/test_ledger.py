@@ -46,11 +46,11 @@ def results(tmp_path_factory, data_file):
     return root
 
 
-def _spec(tmp_path, data_file, seeds=(0, 1)):
+def _spec(tmp_path, data_file, seeds=(0, 1), suite="sensitivity"):
     """The fixture's ledger as a suite file: its runs' requests equal the cells'."""
     tasks = "".join(f'[tasks.{t}]\ntarget = "{data_file}"\ntarget_fraction = {f}\n' for t, f in TASKS.items())
     runs = "".join(f'[runs.{name}]\nalgo = "{algo}"\n' for name, algo in RUNS.items())
-    path = tmp_path / "sensitivity.toml"
+    path = tmp_path / f"{suite}.toml"
     path.write_text(f'out = "{tmp_path / "out"}"\nseeds = {list(seeds)}\n[defaults]\nset = {json.dumps(SETS)}\n{tasks}{runs}')
     return path
 
@@ -205,6 +205,26 @@ def test_next_lists_cells_seed_major_and_marks_the_first_unfinished(results, dat
     listed = [(int(re.search(r"--seed (\d+)", line)[1]), re.search(r"/(hopper-\d+pct)/", line)[1]) for line in lines]
     assert listed == [(seed, task) for seed in (0, 1, 2) for task in TASKS for _ in RUNS]  # every task's seed 0 first
     assert [line.split()[0] for line in lines] == ["done"] * 8 + ["next"] * 2 + ["new"] * 2  # the next cell: 50pct, seed 2
+
+
+def test_a_request_another_suite_holds_is_copied_not_trained(results, data_file, tmp_path):
+    root = tmp_path / "results"
+    shutil.copytree(results, root)
+    lines, spec = [], _spec(tmp_path, data_file, suite="development")
+    assert {r.status() for r in sweep.load(spec, ledger_root=root)[1]} == {"copy"}
+    sweep.run(spec, log=lines.append, ledger_root=root)
+    assert sum(line.startswith("copy ") for line in lines) == 8 and any("0 to train" in line for line in lines)
+    assert not (tmp_path / "out").exists()  # nothing trained
+    for cell in (root / "paper" / "development").glob("*/*/seed*"):
+        original = root / "paper" / "sensitivity" / cell.relative_to(root / "paper" / "development")
+        copied, summary = json.loads((cell / "summary.json").read_text()), json.loads((original / "summary.json").read_text())
+        assert copied == {**summary, "copy_of": original.relative_to(root).as_posix()}
+        assert (cell / "evals.csv").read_bytes() == (original / "evals.csv").read_bytes()
+    for folder in (root / "paper" / "sensitivity", root / "paper" / "development"):  # as development tasks
+        for task in TASKS:
+            (folder / task).rename(folder / ("hopper-mass-medium" if task == "hopper-50pct" else "walker2d-joint-medium"))
+    dev, rows = ledger_report.development(root)
+    assert len(dev) == 8 and [r["run"] for r in rows] == ["paper/sensitivity: bosa", "paper/sensitivity: spot-mix"]  # each run once
 
 
 def test_another_tier_records_into_its_own_cells_and_run_folders(data_file, tmp_path):
