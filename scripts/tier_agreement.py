@@ -1,13 +1,14 @@
 """How far one tier's pre-training lands from another's (`--tier cpu` against `--tier paper`) on one
 task and seed: the held-out log-likelihood of the behavior CVAE and of the transition ensemble,
 BOSA's filter pass rates at each ε'_th of the appendix's grid with the overlap of the two cut
-sets, and the two runs' scores.
+sets, and the two runs' scores. Given one run, its own figures (e.g. the pass rates behind a
+choice of ε'_th).
 
 Held-out rows are target transitions that the 10% subset left out: neither run trained on them.
 Log-likelihoods are importance-sampled (`nets.Density.log_prob`, 10 latents) in normalized units;
 the transition figure is the ensemble's minimum, the filter's statistic. The cut sets come from
 each run's `columns-transition.npz` over D_mix's source rows.
-  python scripts/tier_agreement.py RUN_A RUN_B [--rows 10000] [--json OUT.json]
+  python scripts/tier_agreement.py RUN_A [RUN_B] [--rows 10000] [--json OUT.json]
 RUN_A and RUN_B: BOSA run directories of one task and seed (SPOT runs give the behavior CVAE only).
 """
 
@@ -89,13 +90,15 @@ def cuts(run: Path):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", type=Path, nargs=2)
+    p.add_argument("runs", type=Path, nargs="+", help="one or two run directories")
     p.add_argument("--rows", type=int, default=10_000, help="held-out target rows to score")
     p.add_argument("--json", type=Path, help="also write the figures here")
     a = p.parse_args()
+    if len(a.runs) > 2:
+        p.error("give one or two run directories")
     recs = [record(r) for r in a.runs]
-    same = lambda k: recs[0]["data"][k] == recs[1]["data"][k]
-    if not all(map(same, ("target", "target_fraction", "subset_seed", "sources"))) or recs[0]["seed"] != recs[1]["seed"]:
+    same = lambda k: recs[0]["data"][k] == recs[-1]["data"][k]
+    if not all(map(same, ("target", "target_fraction", "subset_seed", "sources"))) or recs[0]["seed"] != recs[-1]["seed"]:
         raise SystemExit("the two runs must share the task (target, fraction, sources) and the seed")
     rows = held_out(recs[0], a.rows)
     result = {"task": recs[0]["data"], "seed": recs[0]["seed"], "heldout_rows": int(rows["observations"].shape[0]), "runs": {}}
@@ -108,19 +111,15 @@ def main():
         result["filter"] = []
         for g in FILTER_GRID:
             th = math.log(g)
-            (ta, sa), (tb, sb) = both
-            cut_a, cut_b = sa < th, sb < th
-            union = (cut_a | cut_b).sum()
-            row = {
-                "exp_threshold": g, "target_pass": [float((ta >= th).mean()), float((tb >= th).mean())],
-                "source_pass": [float(1 - cut_a.mean()), float(1 - cut_b.mean())],
-                "cut_jaccard": float((cut_a & cut_b).sum() / union) if union else 1.0,
-            }  # fmt: skip
+            cut = [s < th for _, s in both]
+            row = {"exp_threshold": g, "target_pass": [float((t >= th).mean()) for t, _ in both], "source_pass": [float(1 - c.mean()) for c in cut]}
+            if len(cut) == 2:
+                union = (cut[0] | cut[1]).sum()
+                row["cut_jaccard"] = float((cut[0] & cut[1]).sum() / union) if union else 1.0
             result["filter"].append(row)
-            print(
-                f"exp(ε'_th) {g:g}: target pass {row['target_pass'][0]:.3f} / {row['target_pass'][1]:.3f}, "
-                f"source pass {row['source_pass'][0]:.3f} / {row['source_pass'][1]:.3f}, cut-set Jaccard {row['cut_jaccard']:.3f}"
-            )
+            rates = lambda xs: " / ".join(f"{x:.3f}" for x in xs)
+            jaccard = f", cut-set Jaccard {row['cut_jaccard']:.3f}" if "cut_jaccard" in row else ""
+            print(f"exp(ε'_th) {g:g}: target pass {rates(row['target_pass'])}, source pass {rates(row['source_pass'])}{jaccard}")
     if a.json:
         checkpoint.atomic_write_json(a.json, result)
 

@@ -33,6 +33,13 @@ def test_longer_pre_training_scores_held_out_rows_higher_and_cuts_are_compared(t
         assert 0 <= row["cut_jaccard"] <= 1 and all(0 <= x <= 1 for x in row["source_pass"] + row["target_pass"])
     assert result["filter"][0]["source_pass"][1] >= result["filter"][-1]["source_pass"][1]  # a stricter threshold passes fewer
 
+    alone = tmp_path / "alone.json"
+    subprocess.run([sys.executable, str(SCRIPT), str(runs[400]), "--rows", "300", "--json", str(alone)], check=True, capture_output=True)
+    single = json.loads(alone.read_text())
+    assert single["runs"] == {str(runs[400]): long}  # one run: its own figures, no overlap
+    assert [(r["target_pass"], r["source_pass"]) for r in single["filter"]] == [(r["target_pass"][1:], r["source_pass"][1:]) for r in result["filter"]]
+    assert all("cut_jaccard" not in r for r in single["filter"])
+
 
 def test_runs_of_different_tasks_are_refused(tmp_path):
     save(rollouts(600), tmp_path / "target.npz")
