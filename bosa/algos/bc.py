@@ -27,9 +27,9 @@ from bosa.algos.api import Spec
 class Config:
     """The BC baseline of TD3+BC's code (Fujimoto & Gu 2021): 256-256 MLP, Adam 3e-4, MSE."""
 
-    lr: float = 3e-4
-    hidden: tuple[int, ...] = (256, 256)
-    dropout: float = 0.0
+    lr: float = 3e-4  # Adam learning rate of the actor
+    hidden: tuple[int, ...] = (256, 256)  # hidden widths of the actor
+    dropout: float = 0.0  # dropout rate of the actor's hidden layers while training
 
 
 @struct.dataclass

@@ -54,14 +54,14 @@ class Config:
     λ 0.75, Φ 0.05, n = 10 sampled actions. Batch 100, the paper's (`TRAIN_DEFAULTS`; the
     engine's default for the other algorithms is 256)."""
 
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    vae_lr: float = 1e-3
-    hidden: tuple[int, ...] = (400, 300)
-    vae_hidden: int = 750
-    kl_weight: float = 0.5
-    discount: float = 0.99
-    tau: float = 0.005
+    actor_lr: float = 1e-3  # Adam learning rate of the perturbation network ξ
+    critic_lr: float = 1e-3  # Adam learning rate of the twin critics
+    vae_lr: float = 1e-3  # Adam learning rate of the CVAE G
+    hidden: tuple[int, ...] = (400, 300)  # hidden widths of ξ and each critic
+    vae_hidden: int = 750  # width of G's encoder and decoder hidden layers (two each)
+    kl_weight: float = 0.5  # KL weight of G's loss (reconstruction + kl_weight · KL)
+    discount: float = 0.99  # γ: discount factor
+    tau: float = 0.005  # τ: soft-update rate of the target ξ and critics (EMA)
     lmbda: float = 0.75  # λ: weight of the min in the soft clipped double-Q target
     phi: float = 0.05  # Φ: bound of the perturbation (actions are in [-1, 1])
     target_samples: int = 10  # n at the target

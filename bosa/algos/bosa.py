@@ -85,7 +85,7 @@ VALUE_BOUNDS = ("literal", "passed", "cql")
 class Config(common.TD3Config):
     """TD3 base of the BOSA table (actor dropout 0.1) plus BOSA's constraints; see module doc."""
 
-    actor_dropout: float = 0.1
+    actor_dropout: float = 0.1  # dropout rate of actor and target actor in training
     # supported policy optimization
     policy_term: str = "spot"  # "spot": SPOT's fixed penalty; "lagrangian": dual steps on λ
     lam: float = 0.1  # "spot": SPOT's λ, per task from spot.LAMBDA (`task_defaults`)
@@ -99,21 +99,21 @@ class Config(common.TD3Config):
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
     value_bound: str = "literal"  # B: "literal" (Eq. 5), "passed" or "cql" (module doc)
     conservation_weight: float = 0.1  # w_cons
-    ensemble: int = 5
+    ensemble: int = 5  # transition CVAEs T̂_target; the filter takes their min
     filter_samples: int = 10  # L importance samples per row for the filter
     filter_chunk: int = 0  # rows per step of the one-time filter; 0: `transition_filter.auto_filter_chunk()`
     # ablations
-    policy_reg: bool = True
-    filter: bool = True
-    conservation: bool = True
-    value_on_target: bool = False
+    policy_reg: bool = True  # ablation: False drops the supported policy term
+    filter: bool = True  # ablation: False keeps the TD term on every D_mix row
+    conservation: bool = True  # ablation: False drops the w_cons · B(Q) term
+    value_on_target: bool = False  # ablation: True: TD on D_target rows only, no filter
     # the two CVAEs (the paper's appendix, "Dataset and Hyper-parameters": its two CVAE tables)
-    vae_steps: int = 100_000
-    transition_steps: int = 100_000
-    vae_hidden: int = 750
-    vae_lr: float = 1e-3
-    vae_batch_size: int = 256
-    kl_weight: float = 0.5
+    vae_steps: int = 100_000  # updates of the behavior CVAE π̂_β_mix
+    transition_steps: int = 100_000  # updates of the transition ensemble T̂_target
+    vae_hidden: int = 750  # width of both CVAEs' encoder and decoder layers (two each)
+    vae_lr: float = 1e-3  # Adam learning rate of both CVAEs
+    vae_batch_size: int = 256  # rows per CVAE update (per member for the ensemble)
+    kl_weight: float = 0.5  # β: KL weight of both CVAEs' losses; decoder std sqrt(β/4)
 
 
 task_defaults = spot.task_defaults  # SPOT's λ per env and quality: one table for both

@@ -26,15 +26,15 @@ from bosa.algos.api import Phase, Spec
 class TD3Config:
     """The TD3 base of the paper's hyper-parameter table (BOSA appendix)."""
 
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    hidden: tuple[int, ...] = (256, 256)
-    actor_dropout: float = 0.0
-    discount: float = 0.99
-    tau: float = 0.005
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
-    policy_delay: int = 2
+    actor_lr: float = 3e-4  # Adam learning rate of the actor
+    critic_lr: float = 3e-4  # Adam learning rate of the twin critics
+    hidden: tuple[int, ...] = (256, 256)  # hidden widths of actor and each critic
+    actor_dropout: float = 0.0  # dropout rate of actor and target actor in training
+    discount: float = 0.99  # γ: discount factor
+    tau: float = 0.005  # τ: soft-update rate of the target networks (EMA)
+    policy_noise: float = 0.2  # std of the target-policy smoothing noise
+    noise_clip: float = 0.5  # the smoothing noise is clipped to ±noise_clip
+    policy_delay: int = 2  # critic updates per actor and target-network update
 
 
 @struct.dataclass

@@ -51,18 +51,18 @@ class Config:
     10 random/policy actions, temperature 1, automatic entropy tuning (lr = actor lr, as rlkit),
     40k behavior-cloning warm-up steps (the launcher's policy_eval_start)."""
 
-    actor_lr: float = 1e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 1e-4
-    hidden: tuple[int, ...] = (256, 256, 256)
-    discount: float = 0.99
-    tau: float = 5e-3
+    actor_lr: float = 1e-4  # Adam learning rate of the actor
+    critic_lr: float = 3e-4  # Adam learning rate of the twin critics and of α'
+    alpha_lr: float = 1e-4  # Adam learning rate of the entropy temperature α
+    hidden: tuple[int, ...] = (256, 256, 256)  # hidden widths of actor and each critic
+    discount: float = 0.99  # γ: discount factor
+    tau: float = 5e-3  # soft-update rate of the target critics (EMA)
     target_entropy: float | None = None  # None: -dim(a)
     backup_entropy: bool = False  # False: the deterministic backup of the official runs
-    bc_steps: int = 40_000
+    bc_steps: int = 40_000  # first updates whose actor loss is behavior cloning
     min_q_weight: float = 5.0  # α'
     n_actions: int = 10  # random and policy actions per state in the log-sum-exp
-    temperature: float = 1.0
+    temperature: float = 1.0  # T: temperature of the log-sum-exp in the CQL(H) penalty
     lagrange_threshold: float | None = None  # τ of CQL-Lagrange; None: fixed α'
 
 

@@ -53,11 +53,11 @@ class Options:
 
     eta: float = 0.1  # η
     delta_clip: float = 10.0  # δ
-    classifier_hidden: tuple[int, ...] = (256, 256)
-    classifier_lr: float = 3e-4
-    classifier_steps: int = 100_000
-    classifier_batch_size: int = 256
-    classifier_noise: float = 0.1
+    classifier_hidden: tuple[int, ...] = (256, 256)  # hidden widths of both classifiers
+    classifier_lr: float = 3e-4  # Adam learning rate of both classifiers
+    classifier_steps: int = 100_000  # updates of the classifiers (phase "dara")
+    classifier_batch_size: int = 256  # rows per classifier update, half of them target
+    classifier_noise: float = 0.1  # input noise std in training (normalized units)
     classifier_chunk: int = 4096  # rows per step when computing dara_delta once
 
 

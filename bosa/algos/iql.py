@@ -51,17 +51,17 @@ class Config:
     steps, γ 0.99, τ_ema 0.005, expectile τ 0.7, inverse temperature β 3.0, exp-advantage clip
     100, no dropout, rewards normalized by 1000 / (max - min trajectory return)."""
 
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    value_lr: float = 3e-4
-    hidden: tuple[int, ...] = (256, 256)
-    discount: float = 0.99
-    tau: float = 0.005
-    expectile: float = 0.7
+    actor_lr: float = 3e-4  # actor's initial Adam lr (cosine decay over lr_decay_steps)
+    critic_lr: float = 3e-4  # Adam learning rate of the twin critics
+    value_lr: float = 3e-4  # Adam learning rate of V
+    hidden: tuple[int, ...] = (256, 256)  # hidden widths of actor, each critic and V
+    discount: float = 0.99  # γ: discount factor
+    tau: float = 0.005  # τ_ema: soft-update rate of the target critics
+    expectile: float = 0.7  # τ: the expectile of min_j Q'_j(s, a) that V fits
     temperature: float = 3.0  # β
     max_weight: float = 100.0  # clip of exp(β·advantage)
     lr_decay_steps: int = 1_000_000  # cosine horizon of the actor lr; the official code keeps 10⁶ for any run length
-    normalize_rewards: bool = True
+    normalize_rewards: bool = True  # scale rewards by 1000 / target-domain return range
 
 
 class Value(nn.Module):

@@ -58,15 +58,15 @@ class Config(sac_core.SACConfig, model_based.ModelConfig):
 
     prior_weight: float = 1.0  # w, the weight of the KL to the prior
     penalty: float = 0.0
-    model_rows: str = "target"
+    model_rows: str = "target"  # rows the dynamics ensemble fits: all, target or source
     # the advantage-weighted prior
-    prior_rows: str = "all"
-    prior_steps: int = 100_000
-    prior_hidden: tuple[int, ...] = (256, 256)
-    prior_lr: float = 3e-4
-    prior_batch_size: int = 256
-    awr_beta: float = 1.0
-    awr_max_weight: float = 20.0
+    prior_rows: str = "all"  # rows π_p and its V fit: all, target or source
+    prior_steps: int = 100_000  # updates of the prior and its V (phase "prior")
+    prior_hidden: tuple[int, ...] = (256, 256)  # hidden widths of the prior and of V
+    prior_lr: float = 3e-4  # Adam learning rate of the prior and of V
+    prior_batch_size: int = 256  # rows per prior update
+    awr_beta: float = 1.0  # β: AWR temperature, w = min(exp(A / β), w_max)
+    awr_max_weight: float = 20.0  # w_max: clip of the AWR weight
 
 
 task_defaults = model_based.task_defaults

@@ -26,18 +26,18 @@ class ModelConfig:
 
     penalty: float = 1.0  # λ
     horizon: int = 5  # h
-    real_ratio: float = 0.05
+    real_ratio: float = 0.05  # real share of each SAC batch; the rest: model rows
     rollout_batch: int = 50  # start states per update
     retain_updates: int = 5000  # the buffer holds the rollouts of this many updates
     termination: str = "none"  # an env's name (dynamics.TERMINATIONS); set per task
-    model_rows: str = "all"
-    ensemble: int = 7
-    elites: int = 5
-    model_hidden: tuple[int, ...] = (200, 200, 200, 200)
-    model_lr: float = 1e-3
-    model_steps: int = 100_000
-    model_batch_size: int = 256
-    model_holdout: float = 0.2
+    model_rows: str = "all"  # rows the dynamics ensemble fits: all, target or source
+    ensemble: int = 7  # dynamics models in the ensemble
+    elites: int = 5  # members with the lowest held-out MSE; rollouts sample from these
+    model_hidden: tuple[int, ...] = (200, 200, 200, 200)  # hidden widths of each model
+    model_lr: float = 1e-3  # Adam learning rate of the dynamics ensemble
+    model_steps: int = 100_000  # updates of the dynamics ensemble (phase "dynamics")
+    model_batch_size: int = 256  # rows per dynamics update, for each member
+    model_holdout: float = 0.2  # held-out fraction that picks the elites (≤ 5000 rows)
 
 
 def task_defaults(env: str, quality: str | None) -> dict:

@@ -146,14 +146,14 @@ def target_entropy(act_dim: int, value: float | None = None) -> float:
 class SACConfig:
     """SAC as MOPO runs it (softlearning defaults)."""
 
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    hidden: tuple[int, ...] = (256, 256)
-    discount: float = 0.99
-    tau: float = 5e-3
+    actor_lr: float = 3e-4  # Adam learning rate of the actor
+    critic_lr: float = 3e-4  # Adam learning rate of the twin critics
+    alpha_lr: float = 3e-4  # Adam learning rate of log α (with auto_alpha)
+    hidden: tuple[int, ...] = (256, 256)  # hidden widths of actor and each critic
+    discount: float = 0.99  # γ: discount factor
+    tau: float = 5e-3  # soft-update rate of the target critics (EMA)
     target_entropy: float | None = None  # None: -dim(A)
-    auto_alpha: bool = True
+    auto_alpha: bool = True  # learn α towards the target entropy; False: α fixed
     alpha: float = 1.0  # initial (auto_alpha) or fixed temperature
 
 

@@ -38,15 +38,15 @@ class Config(common.TD3Config):
     paper's appendix table for π̂_β_mix (750-750, latent 2·dim(a), β = 0.5, Adam 1e-3, batch 256,
     1e5 steps, normalized states)."""
 
-    actor_dropout: float = 0.1
+    actor_dropout: float = 0.1  # dropout rate of actor and target actor in training
     lam: float = 0.1  # replaced per task by LAMBDA
     density: str = "elbo"  # "elbo" (SPOT's default) or "iwae" (importance-sampled log-likelihood)
     density_samples: int = 1  # latent samples per row in the penalty
-    vae_steps: int = 100_000
-    vae_hidden: int = 750
-    vae_lr: float = 1e-3
-    vae_batch_size: int = 256
-    kl_weight: float = 0.5
+    vae_steps: int = 100_000  # updates of the behavior CVAE π̂_β (phase "behavior")
+    vae_hidden: int = 750  # width of the CVAE's encoder and decoder layers (two each)
+    vae_lr: float = 1e-3  # Adam learning rate of the CVAE
+    vae_batch_size: int = 256  # rows per CVAE update
+    kl_weight: float = 0.5  # β: KL weight of the CVAE's loss; decoder std sqrt(β/4)
 
 
 def task_defaults(env: str, quality: str | None) -> dict:

@@ -24,7 +24,7 @@ from bosa.algos.api import Spec
 class Config(common.TD3Config):
     """TD3+BC's defaults: the TD3 base plus α = 2.5 (no actor dropout, as in its paper)."""
 
-    alpha: float = 2.5
+    alpha: float = 2.5  # α: weight of the Q term (÷ mean|Q|) against the BC term
 
 
 def init(key, spec: Spec, config: Config) -> common.TD3State:

@@ -25,11 +25,11 @@ class TrainConfig:
     """Engine settings; `--set` reaches these as well as the algorithm's `Config`."""
 
     steps: int = 1_000_000  # main-phase updates (the paper's 10⁶ iterations)
-    batch_size: int = 256
+    batch_size: int = 256  # rows per RL update (pre-training phases set their own)
     target_ratio: float | None = None  # fraction of each batch from D_target; None: uniform over D_mix
     chunk: int = 1000  # updates per host call (one lax.scan)
     eval_every: int = 10_000  # 0: evaluate only at the end
-    eval_episodes: int = 10
+    eval_episodes: int = 10  # episodes per evaluation
     checkpoint_every: int = 10_000  # 0: checkpoint only at each phase's end
     tier: str = "paper"  # the budget tier the run's phase steps come from (bosa.engine.tiers); set by --tier
 
