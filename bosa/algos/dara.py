@@ -51,6 +51,7 @@ COLUMN = "dara_delta"
 class Options:
     """DARA's own settings (added to the base's `Config`)."""
 
+    base: str = ""  # the wrapped algorithm, fixed by --algo's suffix (read-only)
     eta: float = 0.1  # η
     delta_clip: float = 10.0  # δ
     classifier_hidden: tuple[int, ...] = (256, 256)  # hidden widths of both classifiers

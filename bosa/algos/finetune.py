@@ -52,6 +52,7 @@ ROWS = ("source", "all", "target")
 class Options:
     """Finetune's own settings (added to the base's `Config`)."""
 
+    base: str = ""  # the wrapped algorithm, fixed by --algo's suffix (read-only)
     source_fraction: float = 0.5  # share of --steps on D_source
     pretrain_rows: str = "source"  # rows of the base's pre-training phases
 
