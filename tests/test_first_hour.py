@@ -130,6 +130,22 @@ def test_show_config_lists_every_key_with_default_and_meaning(monkeypatch, capsy
     assert rows["steps"][:2] == ["int", "1000000"] and rows["eval_every"][2].startswith("0: evaluate only")
 
 
+def test_every_key_of_every_algorithm_has_a_meaning():
+    from bosa.engine import fields
+
+    for name in algos.NAMES:
+        algo = algos.get(name)
+        blank = [key for key, _, _, meaning in fields.describe(algo.Config()) + fields.describe(engine.TrainConfig()) if not meaning]
+        assert not blank, f"{name}: no meaning for {blank}"
+
+
+def test_a_wrapped_field_keeps_its_meaning_and_directives_are_not_meanings():
+    from bosa.engine import fields
+    from wrapped_config import Wrapped
+
+    assert fields.comments(Wrapped) == {"long": "a meaning on the wrapped line", "plain": "plain meaning"}
+
+
 def test_train_help_names_the_algorithms_and_the_new_flags():
     result = CliRunner().invoke(cli.app, ["train", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
