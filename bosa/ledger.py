@@ -6,8 +6,8 @@ A cell of the ledger is one run at one seed::
         request.json   what was asked: algo, data (names, fraction, sources), --set, tier, seed
         config.json    the resolved configs and data record of the run (its run directory's)
         evals.csv      its target-env evaluations
-        summary.json   final score, mean of the last K evaluations, wall time, tier, commit,
-                       data sha256, machine
+        summary.json   final score, mean of the last K evaluations, the last logged training
+                       metrics (Q, losses), wall time, tier, commit, data sha256, machine
 
 Checkpoints never enter it. A cell whose `request.json` equals a new request is done: `bosa train
 --ledger` and `bosa sweep --ledger` skip it, and a cell of another suite of the same tier with an
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import subprocess
 import time
@@ -98,6 +99,15 @@ def scores(evals: list[dict], k: int = LAST_K) -> tuple[float, float]:
     return values[-1], sum(values[-k:]) / len(values[-k:])
 
 
+def last_metrics(run_dir: Path) -> dict:
+    """The main phase's last logged training metrics (Q, losses; NaN where a batch had no such row),
+    without the step and the rate."""
+    path = Path(run_dir) / "metrics.csv"
+    rows = list(csv.DictReader(path.open())) if path.exists() else []
+    values = {k: float(v) for k, v in (rows[-1] if rows else {}).items() if k not in ("step", "updates_per_s") and v}
+    return {k: v if math.isfinite(v) else None for k, v in values.items()}
+
+
 def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) -> dict:
     """Record the finished run in `run_dir` as ledger cell `cell`; returns its summary. `commit`
     is the code the run trained with (`code_commit()` when it started; default: now)."""
@@ -110,7 +120,7 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
     final, last_k = scores(evals)
     summary = {
         "final_score": final, "last_k_mean": last_k, "k": min(LAST_K, len(evals)), "evaluations": len(evals),
-        "steps": result["steps"], "wall_s": result["wall_s"], "reused_phases": result["reused_phases"],
+        "last_metrics": last_metrics(run_dir), "steps": result["steps"], "wall_s": result["wall_s"], "reused_phases": result["reused_phases"],
         "tier": record["train"].get("tier", "paper"), "commit": commit or code_commit(), "data_sha256": record["data"]["sha256"],
         "machine": provenance.machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip

@@ -7,8 +7,9 @@ the seeds (population std); then aggregates over tasks of each run's final score
 interquartile mean (IQM), the optimality gap (below 100 normalized) and P(BOSA > SPOT on the mix),
 and per task each BOSA run's (a variant's too) paired difference to SPOT on the mix and on the
 target alone, each with a 95% stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of
-the statistical precipice", 2021): a replicate resamples each task's seeds with replacement and keeps every task.
-The bootstrap draws from a fixed seed, so a report is reproducible. PNGs beside them: learning
+the statistical precipice", 2021): a replicate resamples each task's seeds with replacement and
+keeps every task. The bootstrap draws from a fixed seed, so a report is reproducible. Last, the
+critics' last mean Q (for BOSA also on the source rows its filter keeps and cuts). PNGs beside them: learning
 curves per task, and the figures of the ablations (percent difference to the full BOSA) and of
 the sensitivity study (score vs target fraction, score vs exp(threshold)), and the quadruped's
 bar chart with its filmstrips.
@@ -173,6 +174,22 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
     return rows
 
 
+Q_METRICS = {"q": "Q (batch)", "q_passed": "Q, source rows kept", "q_cut": "Q, source rows cut"}
+
+
+def q_levels(cells: list[Cell], suite: str) -> list[dict]:
+    """Per task and run, the critic's last logged mean Q on its batch and, for BOSA, on the source
+    rows whose TD term the filter keeps and cuts: `mean ± std (n)` over seeds."""
+    rows = []
+    for task in tasks(cells):
+        for run, label in columns(suite, cells).items():
+            mine = [c.summary.get("last_metrics", {}) for c in cells if c.task == task and c.run == run]
+            found = {k: np.array([m[k] for m in mine if m.get(k) is not None]) for k in Q_METRICS}
+            if any(len(x) for x in found.values()):
+                rows.append({"task": task, "run": label, **{name: mean_std_n(found[k]) for k, name in Q_METRICS.items()}})
+    return rows
+
+
 def curves(cells: list[Cell], folder: Path, suite: str) -> list[Path]:
     """One PNG per task: normalized score vs updates, mean ± std over seeds, a line per run."""
     written = []
@@ -301,13 +318,14 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
     k = ", ".join(str(n) for n in sorted({int(c.summary["k"]) for c in cells}))
     final, last = table(cells, suite), table(cells, suite, "last_k_mean")
     runs, poi = aggregates(cells, suite)
-    diffs = paired_differences(cells, suite)
+    diffs, q = paired_differences(cells, suite), q_levels(cells, suite)
     ci = f"95% stratified bootstrap CIs ({REPS} replicates, seed {SEED})"
     parts = [
         (final, caption(cells, "Final score")), (last, caption(cells, f"Mean of the last {k} evaluations")),
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
         *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
+        *([(q, "The critic's last logged mean Q: on its batch, and on the source rows whose TD term BOSA's filter keeps or cuts.")] if q else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]
     md = [f"# {suite}\n"] + [f"{text}\n\n{report.markdown(rows)}" for rows, text in parts]

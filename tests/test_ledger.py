@@ -70,6 +70,7 @@ def test_a_cell_holds_the_request_configs_evals_and_summary(results, data_file):
         assert summary["last_k_mean"] == pytest.approx(np.mean([float(e["normalized_mean"]) for e in evals]))
         config = json.loads((cell / "config.json").read_text())
         assert "command" not in config and config["data"]["sha256"] == summary["data_sha256"]
+        assert ("q" in summary["last_metrics"]) == (run == "spot-mix")  # TD3+BC's critic logs Q, BC has none
 
 
 def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file, tmp_path, capsys):
@@ -133,6 +134,8 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     assert [(r["task"], r["difference"], r["seeds"]) for r in rows] == [(t, "BOSA − SPOT mix", "2") for t in TASKS]
     d = np.array([summary("hopper-50pct", "bosa", s)["final_score"] - summary("hopper-50pct", "spot-mix", s)["final_score"] for s in (0, 1)])
     assert rows[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "BOSA − SPOT mix" in (root / "paper" / "table1" / "report.md").read_text()
+    q = np.array([summary("hopper-50pct", "spot-mix", s)["last_metrics"]["q"] for s in (0, 1)])
+    assert f"| hopper-50pct | SPOT mix | {q.mean():.1f} ± {q.std():.1f} (2) | - | - |" in (root / "paper" / "table1" / "report.md").read_text()
     figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
     for suite, names in figures.items():
         for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *names]:
