@@ -5,7 +5,9 @@ CVAEs) it times `chunk` updates of the engine's own jitted scan (compilation exc
 warm-up call) and counts the matmul FLOPs of one update from its jaxpr, following the branches
 a real update takes (the delayed actor runs every other step, so two consecutive updates are
 counted and averaged). Efficiency = achieved matmul FLOP/s / the FLOP/s of an n×n f32 matmul
-measured in the same run: a ratio that carries across machines.
+measured in the same run: a ratio that carries across machines. With `phases`, every algorithm's
+pre-training phases too (dynamics ensembles, priors, classifiers, CVAEs), each labelled by its
+`bosa.rates` key, the numbers `bosa.rates.DEFAULTS` holds for a machine that has not run them.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.extend import core as jcore
 
-from bosa import algos, engine
+from bosa import algos, engine, rates
 from bosa.algos import api, common, dynamics
+from bosa.data.dataset import SOURCE, TARGET
 from bosa.zoo import provenance
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
@@ -91,7 +94,8 @@ def matmul_flops(fn, *args) -> tuple[float, tuple]:
 
 
 def _synthetic_data(n: int, seed: int = 0):
-    """Random hopper-shaped transitions (throughput does not depend on the values)."""
+    """Random hopper-shaped transitions, the first half target rows and the rest source rows
+    (throughput does not depend on the values)."""
     rng = np.random.default_rng(seed)
     return {
         "observations": jnp.asarray(rng.normal(size=(n, OBS_DIM)), jnp.float32),
@@ -99,7 +103,7 @@ def _synthetic_data(n: int, seed: int = 0):
         "rewards": jnp.asarray(rng.normal(size=n), jnp.float32),
         "next_observations": jnp.asarray(rng.normal(size=(n, OBS_DIM)), jnp.float32),
         "terminals": jnp.zeros(n, jnp.float32),
-        "domain": jnp.zeros(n, jnp.int32),
+        "domain": jnp.where(jnp.arange(n) < n // 2, TARGET, SOURCE).astype(jnp.int32),
     }
 
 
@@ -144,9 +148,10 @@ def _columns(algo, config, states: dict, data: dict | None) -> dict:
     return out
 
 
-def cases(names=None, batch_size: int = 256, spec: api.Spec | None = None, data: dict | None = None) -> dict:
+def cases(names=None, batch_size: int = 256, spec: api.Spec | None = None, data: dict | None = None, phases: bool = False) -> dict:
     """{label: (phase, initial state or None, extra data columns)} for the CVAE pre-training
-    phases, the dynamics ensemble and each algorithm."""
+    phases, the dynamics ensemble and each algorithm; with `phases`, each algorithm's pre-training
+    phases by their rates key."""
     out = {
         "cvae-behavior": (common.cvae_phase("behavior", 1, ("observations",), "actions", batch_size=batch_size), None, {}),
         "cvae-transition-x5": (common.cvae_phase("dynamics", 1, ("observations", "actions"), "next_observations", members=5, batch_size=batch_size), None, {}),
@@ -156,16 +161,22 @@ def cases(names=None, batch_size: int = 256, spec: api.Spec | None = None, data:
         algo = algos.get(name)
         config = algo.Config()
         states = engine.templates(algo, config, spec)
-        out[name] = (api.Phase("main", 1, algo.init, algo.update, batch_size), states["main"], _columns(algo, config, states, data))
-    return {k: v for k, v in out.items() if names is None or k in names}
+        columns = _columns(algo, config, states, data)
+        out[name] = (api.Phase("main", 1, algo.init, algo.update, batch_size), states["main"], columns)
+        if phases:
+            for p in algo.phases(config, out[name][0])[:-1]:
+                out.setdefault(rates.phase_key(algo.name, p, config), (p, states[p.name], columns))
+    named = lambda label: label in names or label.partition("/")[0].partition("-")[0] in names  # a phase with its algorithm
+    return {k: v for k, v in out.items() if names is None or named(k)}
 
 
-def run(names=None, chunk: int = 20, seconds: float = 3.0, rows: int = 100_000, batch_size: int = 256, log=None) -> dict:
-    """Benchmark every case (or those in `names`) at paper sizes on synthetic hopper-shaped data."""
+def run(names=None, chunk: int = 20, seconds: float = 3.0, rows: int = 100_000, batch_size: int = 256, log=None, phases: bool = False) -> dict:
+    """Benchmark every case (or those in `names`; with `phases`, every pre-training phase too) at
+    paper sizes on synthetic hopper-shaped data."""
     data = _synthetic_data(rows)
-    spec = api.Spec(OBS_DIM, ACT_DIM, np.zeros(OBS_DIM, np.float32), np.ones(OBS_DIM, np.float32), rows, 0)
+    spec = api.Spec(OBS_DIM, ACT_DIM, np.zeros(OBS_DIM, np.float32), np.ones(OBS_DIM, np.float32), rows // 2, rows - rows // 2)
     results = {}
-    for label, (phase, state, columns) in cases(names, batch_size, spec, data).items():
+    for label, (phase, state, columns) in cases(names, batch_size, spec, data, phases).items():
         if log:
             log(f"benchmarking {label} ...")
         state = state if state is not None else engine.init_state(phase.init, jax.random.PRNGKey(0), spec, None)

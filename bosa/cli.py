@@ -354,12 +354,13 @@ def bench_cmd(
     only: list[str] = typer.Option([], help="benchmark only these (repeatable): cvae-behavior, cvae-transition-x5, or an algorithm"),
     seconds: float = typer.Option(3.0, help="timing budget per case"),
     json_out: Path = typer.Option(None, "--json", help="also write the results as JSON"),
+    phases: bool = typer.Option(False, "--phases", help="also every algorithm's pre-training phases, named by their bosa.rates key"),
 ):
     """Updates/s and matmul FLOP/s (vs a 256² and 1024² matmul peak) at the paper's sizes."""
     from bosa import bench
     from bosa.checkpoint import atomic_write_json
 
-    result = bench.run(only or None, seconds=seconds, log=console.print)
+    result = bench.run(only or None, seconds=seconds, log=console.print, phases=phases)
     table = Table(title=f"bosa bench on {result['device']} ({result['machine']['cpu']}), batch {result['batch_size']} (GFLOP: matmul FLOPs)")
     for col in ("case", "updates/s", "GFLOP/update", "GFLOP/s", "256² peak", "of it", "1024² peak", "of it"):
         table.add_column(col, justify="right")

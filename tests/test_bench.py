@@ -25,3 +25,9 @@ def test_bench_run_reports_throughput_and_the_machine():
     assert set(result["results"]) == {"bc"} and r["updates_per_s"] > 0 and r["matmul_flops_per_update"] > 0
     assert 0 < r["fraction_of_peak_256"] and r["peak_1024"] > 0
     assert result["machine"]["jax"] == jax.__version__ and result["batch_size"] == 32
+
+
+def test_bench_phases_times_each_pre_training_phase_under_its_rates_key():
+    result = bench.run(["mabe"], chunk=2, seconds=0.05, rows=512, batch_size=32, phases=True)["results"]
+    assert set(result) == {"mabe", "mabe/dynamics/hidden=200x200x200x200/members=7", "mabe/prior/hidden=256x256"}
+    assert all(r["updates_per_s"] > 0 for r in result.values())
