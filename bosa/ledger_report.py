@@ -174,17 +174,18 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
     return rows
 
 
-Q_METRICS = {"q": "Q (batch)", "q_passed": "Q, source rows kept", "q_cut": "Q, source rows cut"}
+Q_METRICS = {"q": "Q (batch)", "q_target": "Q, target rows", "q_passed": "Q, source rows kept", "q_cut": "Q, source rows cut", "pass_source": "source rows kept, %"}
 
 
 def q_levels(cells: list[Cell], suite: str) -> list[dict]:
-    """Per task and run, the critic's last logged mean Q on its batch and, for BOSA, on the source
-    rows whose TD term the filter keeps and cuts: `mean ± std (n)` over seeds."""
+    """Per task and run, the critic's last logged mean Q on its batch or, for BOSA, on the target
+    rows and on the source rows whose TD term the filter keeps and cuts, with the share it keeps:
+    `mean ± std (n)` over seeds."""
     rows = []
     for task in tasks(cells):
         for run, label in columns(suite, cells).items():
             mine = [c.summary.get("last_metrics", {}) for c in cells if c.task == task and c.run == run]
-            found = {k: np.array([m[k] for m in mine if m.get(k) is not None]) for k in Q_METRICS}
+            found = {k: np.array([m[k] * (100 if k == "pass_source" else 1) for m in mine if m.get(k) is not None]) for k in Q_METRICS}
             if any(len(x) for x in found.values()):
                 rows.append({"task": task, "run": label, **{name: mean_std_n(found[k]) for k, name in Q_METRICS.items()}})
     return rows
@@ -325,7 +326,7 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
         *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
-        *([(q, "The critic's last logged mean Q: on its batch, and on the source rows whose TD term BOSA's filter keeps or cuts.")] if q else []),
+        *([(q, "The critic's last logged mean Q: on its batch, or on the target rows and the source rows whose TD term BOSA's filter keeps or cuts, with the share of source rows it keeps.")] if q else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]
     md = [f"# {suite}\n"] + [f"{text}\n\n{report.markdown(rows)}" for rows, text in parts]

@@ -135,7 +135,7 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     d = np.array([summary("hopper-50pct", "bosa", s)["final_score"] - summary("hopper-50pct", "spot-mix", s)["final_score"] for s in (0, 1)])
     assert rows[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "BOSA − SPOT mix" in (root / "paper" / "table1" / "report.md").read_text()
     q = np.array([summary("hopper-50pct", "spot-mix", s)["last_metrics"]["q"] for s in (0, 1)])
-    assert f"| hopper-50pct | SPOT mix | {q.mean():.1f} ± {q.std():.1f} (2) | - | - |" in (root / "paper" / "table1" / "report.md").read_text()
+    assert f"| hopper-50pct | SPOT mix | {q.mean():.1f} ± {q.std():.1f} (2) | - | - | - | - |" in (root / "paper" / "table1" / "report.md").read_text()
     figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
     for suite, names in figures.items():
         for name in ["curves-hopper-50pct.png", "curves-hopper-100pct.png", *names]:
