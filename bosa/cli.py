@@ -306,7 +306,8 @@ def sweep_cmd(
     # SIGTERM (kill, pkill) unwinds like Ctrl-C, so the sweep stops the runs it started
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed), tier, ledger, next_, tuple(task))
-    _print_report(*report.write(out))
+    if out.exists():  # a sweep whose runs were all in the ledger trained nothing here
+        _print_report(*report.write(out))
 
 
 def _print_report(rows: list[dict], root: Path):

@@ -213,9 +213,13 @@ def test_next_lists_cells_seed_major_and_marks_the_first_unfinished(results, dat
 def test_a_request_another_suite_holds_is_copied_not_trained(results, data_file, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
-    lines, spec = [], _spec(tmp_path, data_file, suite="development")
+    spec = _spec(tmp_path, data_file, suite="development")
     assert {r.status() for r in sweep.load(spec, ledger_root=root)[1]} == {"copy"}
-    sweep.run(spec, log=lines.append, ledger_root=root)
+    proc = subprocess.run(
+        [sys.executable, "-m", "bosa.cli", "sweep", str(spec), "--ledger", str(root)],
+        capture_output=True, text=True, check=True, env={**os.environ, "COLUMNS": "1000"},
+    )  # fmt: skip
+    lines = proc.stdout.splitlines()
     assert sum(line.startswith("copy ") for line in lines) == 8 and any("0 to train" in line for line in lines)
     assert not (tmp_path / "out").exists()  # nothing trained
     for cell in (root / "paper" / "development").glob("*/*/seed*"):
