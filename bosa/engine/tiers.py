@@ -1,10 +1,11 @@
 """Budget tiers: one name for every phase's budget, so a run's cost is chosen with one flag.
 
 `paper` is the appendix: 10⁶ main updates, CVAEs and models 10⁵ steps (750 wide), 5 ensemble
-members, 10 filter samples; the algorithms' own defaults are this tier. `cpu` is sized so that
-one cell of the paper's Table 1 (BOSA, SPOT on the mix and SPOT on the 10% target, at one task
-and seed, datasets included) finishes within two hours on a 2-core CPU, by cutting steps and
-filter samples, not widths or ensemble sizes (docs/validation.md measures each cut's cost).
+members, 10 filter samples; the algorithms' own defaults are this tier. `cpu` fits one cell of
+the paper's Table 1 (BOSA, SPOT on the mix and SPOT on the 10% target, at one task and seed,
+datasets included) into one 2-core machine's life, about 2 h 15 min with one run per core
+(docs/validation.md measures each phase), by cutting steps and filter samples, not widths or
+ensemble sizes.
 A tier sits between the task's defaults and `--set`: `--set` still overrides any key.
 """
 
