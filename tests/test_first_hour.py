@@ -139,13 +139,6 @@ def test_every_key_of_every_algorithm_has_a_meaning():
         assert not blank, f"{name}: no meaning for {blank}"
 
 
-def test_a_wrapped_field_keeps_its_meaning_and_directives_are_not_meanings():
-    from bosa.engine import fields
-    from wrapped_config import Wrapped
-
-    assert fields.comments(Wrapped) == {"long": "a meaning on the wrapped line", "plain": "plain meaning"}
-
-
 def test_train_help_names_the_algorithms_and_the_new_flags():
     result = CliRunner().invoke(cli.app, ["train", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0

@@ -1,8 +1,7 @@
 """Every `--set` key of a run with its type, default and meaning (`bosa train --show-config`).
 
-A field's meaning is the trailing ``# comment`` on its line (or lines, when wrapped) in the
-dataclass's source, so the configs document themselves where they are defined; a field without
-one has no meaning listed. Tool directives (`# fmt: skip`, `# noqa`) are not meanings.
+A field's meaning is the trailing ``# comment`` on its line in the dataclass's source, so the
+configs document themselves where they are defined; a field without one has no meaning listed.
 """
 
 from __future__ import annotations
@@ -24,14 +23,11 @@ def comments(cls) -> dict[str, str]:
             source = textwrap.dedent(inspect.getsource(klass))
         except (OSError, TypeError):  # a class made at run time (`dataclasses.make_dataclass`)
             continue
-        comments = (t for t in tokenize.generate_tokens(io.StringIO(source).readline) if t.type == tokenize.COMMENT)
-        on_line = {t.start[0]: text for t in comments if not (text := t.string.lstrip("#").strip()).startswith(("fmt:", "noqa", "type:"))}
+        on_line = {t.start[0]: t.string.lstrip("#").strip() for t in tokenize.generate_tokens(io.StringIO(source).readline) if t.type == tokenize.COMMENT}
         (node,) = ast.parse(source).body
         for item in node.body:
-            if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name):
-                lines = [on_line[n] for n in range(item.lineno, item.end_lineno + 1) if n in on_line]  # a wrapped field too
-                if lines:
-                    found[item.target.id] = " ".join(lines)
+            if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name) and on_line.get(item.end_lineno):
+                found[item.target.id] = on_line[item.end_lineno]
     return found
 
 
