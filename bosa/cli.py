@@ -363,7 +363,8 @@ def bench_cmd(
 
     result = bench.run(only or None, seconds=seconds, log=console.print, phases=phases)
     table = Table(title=f"bosa bench on {result['device']} ({result['machine']['cpu']}), batch {result['batch_size']} (GFLOP: matmul FLOPs)")
-    for col in ("case", "updates/s", "GFLOP/update", "GFLOP/s", "256² peak", "of it", "1024² peak", "of it"):
+    table.add_column("case", overflow="fold")  # a phase's rates key is long; keep it whole
+    for col in ("updates/s", "GFLOP/update", "GFLOP/s", "256² peak", "of it", "1024² peak", "of it"):
         table.add_column(col, justify="right")
     for name, r in result["results"].items():
         table.add_row(

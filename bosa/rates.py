@@ -46,6 +46,15 @@ DEFAULTS = {
     "bosa/behavior/hidden=256": 540.0,
     "bosa/transition/hidden=256/members=5": 78.0,
     "bosa/transition/hidden=256/members=5/finish": 8800.0,
+    # pre-training phases: `bosa bench --phases --seconds 4` on one core, the other training
+    "mopo/dynamics/hidden=200x200x200x200/members=7": 44.2,
+    "mabe/dynamics/hidden=200x200x200x200/members=7": 42.9,
+    "dara-mopo/dynamics/hidden=200x200x200x200/members=7": 44.2,  # MOPO's ensemble
+    "mabe/prior/hidden=256x256": 268.7,
+    "dara-bcq/dara/hidden=256x256": 257.3,
+    "dara-cql/dara/hidden=256x256": 257.3,  # the same classifiers on any base
+    "dara-mopo/dara/hidden=256x256": 257.3,
+    "iql/reward_scale/hidden=256x256": 15795.7,
     COLLECT: 4200.0,  # the 1M-row hopper-medium builds in about 240 s
     EVALUATE: 1400.0,  # 10 halfcheetah episodes of 1000 steps in 7.1 s on one core, the other busy
 }
