@@ -12,11 +12,11 @@ A cell of the ledger is one run at one seed::
 Checkpoints never enter it. A cell whose `request.json` equals a new request is done: `bosa train
 --ledger` and `bosa sweep --ledger` skip it, and a cell of another suite of the same tier with an
 equal request is copied rather than trained again (one run can fill a column of two suites, e.g.
-SPOT on the mix in Table 1 and in the development suite). The request names the data by its recipe (zoo names
-or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`), not by its rows'
-sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines add up, a
-re-exported zoo variant makes its cells stale, and `summary.json` keeps each one's sha256 to pair
-them.
+SPOT on the mix in Table 1 and in the development suite). The request names the data by its
+recipe (zoo names or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`),
+not by its rows' sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines
+add up, a re-exported zoo variant makes its cells stale, and `summary.json` keeps each one's
+sha256 to pair them.
 """
 
 from __future__ import annotations
@@ -100,8 +100,8 @@ def scores(evals: list[dict], k: int = LAST_K) -> tuple[float, float]:
 
 
 def last_metrics(run_dir: Path) -> dict:
-    """The main phase's last logged training metrics (Q, losses; NaN where a batch had no such row),
-    without the step and the rate."""
+    """The main phase's last logged training metrics (Q, losses; None where the batch had no such
+    row), without the step and the rate."""
     path = Path(run_dir) / "metrics.csv"
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     values = {k: float(v) for k, v in (rows[-1] if rows else {}).items() if k not in ("step", "updates_per_s") and v}

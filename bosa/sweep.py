@@ -118,7 +118,6 @@ class Run:
         evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step_label(int(last_eval['step']))}" if last_eval else ""
         return ", ".join(parts) + evaluated
 
-
     def same_cell(self) -> Path | None:
         """Another cell of the ledger with this run's request (`ledger.find` above SUITE/TASK/RUN: its tier
         folder, or the whole ledger for a run without a task; the request names the tier)."""
