@@ -69,6 +69,22 @@ def find(tier_root: str | Path, wanted: dict) -> Path | None:
     return next((c for c in cells(tier_root) if holds(c, wanted)), None)
 
 
+def same_elsewhere(run_ledger: str | Path, wanted: dict) -> Path | None:
+    """Another finished cell with this request, for a run recording into `run_ledger`
+    (`results/<tier>/<suite>/<task>/<run>`): searched from the folder two above it, the tier's
+    (or the whole ledger's for a suite without tasks; the request names the tier)."""
+    return find(Path(run_ledger).parents[2], wanted)
+
+
+def adopt(run_ledger: str | Path, seed: int, wanted: dict) -> Path | None:
+    """Copy into the run's cell of `seed` the cell elsewhere that holds this request; the
+    original's folder, or None if there is none."""
+    same = same_elsewhere(run_ledger, wanted)
+    if same is not None:
+        copy_cell(same, cell_dir(run_ledger, seed))
+    return same
+
+
 def copy_cell(source: Path, cell: Path) -> dict:
     """Record in `cell` the run that `source` records (an equal request); its summary names the
     original in `copy_of`, so a table can count the run once. Returns the summary."""

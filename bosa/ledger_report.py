@@ -9,10 +9,10 @@ and per task each BOSA run's (a variant's too) paired difference to SPOT on the 
 target alone, each with a 95% stratified bootstrap CI (Agarwal et al., "Deep RL at the edge of
 the statistical precipice", 2021): a replicate resamples each task's seeds with replacement and
 keeps every task. The bootstrap draws from a fixed seed, so a report is reproducible. Last, the
-critics' last mean Q (for BOSA also on the source rows its filter keeps and cuts). PNGs beside them: learning
-curves per task, and the figures of the ablations (percent difference to the full BOSA) and of
-the sensitivity study (score vs target fraction, score vs exp(threshold)), and the quadruped's
-bar chart with its filmstrips.
+critics' last mean Q (for BOSA also on the source rows its filter keeps and cuts). PNGs beside
+them: learning curves per task, the figures of the ablations (percent difference to the full
+BOSA) and of the sensitivity study (score vs target fraction, score vs exp(threshold)), and the
+quadruped's bar chart with its filmstrips.
 
 `rliable` computes the same statistics but is not used: rliable 1.2.0 installs next to numpy
 2.4.6 yet fails to import (its dependency arch 7.2.0 breaks on pandas 3), and it pulls pandas,

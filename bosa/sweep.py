@@ -96,7 +96,7 @@ class Run:
         if self.ledger is not None:
             if ledger.holds(ledger.cell_dir(self.ledger, self.seed), self.request()):
                 return "done"
-            if self.same_cell() is not None:
+            if ledger.same_elsewhere(self.ledger, self.request()) is not None:
                 return "copy"
             return "partial" if (self.out / "config.json").exists() else "new"
         result = self.out / "result.json"
@@ -117,11 +117,6 @@ class Run:
         last_eval = _last_row(self.out / "evals.csv")
         evaluated = f"; eval {float(last_eval['normalized_mean']):.1f} at {step_label(int(last_eval['step']))}" if last_eval else ""
         return ", ".join(parts) + evaluated
-
-    def same_cell(self) -> Path | None:
-        """Another cell of the ledger with this run's request (`ledger.find` above SUITE/TASK/RUN: its tier
-        folder, or the whole ledger for a run without a task; the request names the tier)."""
-        return ledger.find(self.ledger.parents[2], self.request()) if self.ledger is not None else None
 
     def request(self) -> dict:
         """What the ledger compares (`bosa.ledger.request`), as `bosa train` builds it."""
@@ -371,9 +366,8 @@ def run(
     out, runs = load(spec_path, tier, ledger_root)
     runs = select(runs, only, seeds, tasks)
     for r in runs:
-        same = r.same_cell() if r.status() == "copy" else None
+        same = ledger.adopt(r.ledger, r.seed, r.request()) if r.status() == "copy" else None
         if same is not None:
-            ledger.copy_cell(same, ledger.cell_dir(r.ledger, r.seed))
             log(f"copy  {r.name} seed {r.seed}: the same request is in the ledger at {same}")
     if next_cells_n is not None:
         runs = next_cells(runs, next_cells_n)

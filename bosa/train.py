@@ -64,9 +64,8 @@ def run(
     if ledger is not None and bosa_ledger.holds(bosa_ledger.cell_dir(ledger, seed), wanted):
         print(f"in the ledger already: {bosa_ledger.cell_dir(ledger, seed)}", file=sys.stderr)
         return bosa_ledger.cell_dir(ledger, seed)
-    same = bosa_ledger.find(Path(ledger).parents[2], wanted) if ledger is not None else None
+    same = bosa_ledger.adopt(ledger, seed, wanted) if ledger is not None else None
     if same is not None:
-        bosa_ledger.copy_cell(same, bosa_ledger.cell_dir(ledger, seed))
         print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} copies {same} (the same request)", file=sys.stderr)
         return bosa_ledger.cell_dir(ledger, seed)
     algorithm = algos.get(algo, sets)

@@ -222,6 +222,10 @@ def test_a_request_another_suite_holds_is_copied_not_trained(results, data_file,
     lines = proc.stdout.splitlines()
     assert sum(line.startswith("copy ") for line in lines) == 8 and any("0 to train" in line for line in lines)
     assert not (tmp_path / "out").exists()  # nothing trained
+    folder = root / "paper" / "table3" / "hopper-50pct" / "bosa"  # `bosa train --ledger` copies as well
+    got = train.run("bc", str(data_file), 0.5, seed=1, out=tmp_path / "run", sets=SETS, progress=False, ledger=folder)
+    assert got == folder / "seed1" and not (tmp_path / "run").exists()
+    assert json.loads((got / "summary.json").read_text())["copy_of"] == "paper/sensitivity/hopper-50pct/bosa/seed1"
     for cell in (root / "paper" / "development").glob("*/*/seed*"):
         original = root / "paper" / "sensitivity" / cell.relative_to(root / "paper" / "development")
         copied, summary = json.loads((cell / "summary.json").read_text()), json.loads((original / "summary.json").read_text())
