@@ -1,6 +1,20 @@
+import gc
+
 import pytest
 
 import bosa  # noqa: F401  (first: it picks headless rendering, MUJOCO_GL=egl, before any test imports mujoco)
+import jax
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """XLA maps about three memory regions per compiled program and keeps them while its caches
+    hold the program. One process running the whole suite would pass the kernel's
+    vm.max_map_count (65,530 by default) and segfault, so each module's programs are released
+    when it ends."""
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 @pytest.fixture(scope="session", autouse=True)
