@@ -88,13 +88,19 @@ def run(
     out = out or Path("runs") / f"{algo}-{name}{'-x' + '-'.join(Path(s).stem for s in sources) if sources else ''}-seed{seed}"
     where = plan.sources(algorithm, env, quality, base, tier, quick_sets, user_sets)
     title = f"{algo} on {target}" + (f" ({target_fraction:.0%})" if target_fraction < 1 else "") + "".join(f" + {s}" for s in sources) + f", seed {seed}"
-    print(plan.text(title, plan.make(algorithm, config, train_cfg, env, builds, rows, where, out if resume else None)), file=sys.stderr, flush=True)
+    load_mixed = lambda: zoo.load_mix(tgt, target_fraction, [files.get(s, s) for s in sources], seed)
+    mixed, copied = None, frozenset()
+    if not builds and reuse_phases and phases_from is None:  # the rows are at hand: find the published phases
+        tgt = tgt or zoo.load(target)
+        mixed = load_mixed()
+        copied = plan.published(algorithm, config, train_cfg, mixed, seed)
+    print(plan.text(title, plan.make(algorithm, config, train_cfg, env, builds, rows, where, out if resume else None, copied)), file=sys.stderr, flush=True)
     if show_plan:
         return out
     tgt = tgt or zoo.load(target)
     if envs.spaces(env) != (tgt.obs_dim, tgt.act_dim):
         raise UserError(f"target dataset dims {tgt.obs_dim}/{tgt.act_dim} do not match env '{env}' {envs.spaces(env)}")
-    mixed = zoo.load_mix(tgt, target_fraction, [files.get(s, s) for s in sources], seed)
+    mixed = load_mixed() if mixed is None else mixed
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}
     engine.train(algorithm, mixed, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases, phases_from)
     if ledger is not None:

@@ -71,6 +71,19 @@ def test_the_plan_names_each_phase_its_steps_and_where_they_come_from(monkeypatc
     assert lines["evaluate main"].split()[3:6] == ["4", "×", "5"]  # every 500 of 2000 updates, 5 episodes
 
 
+def test_the_plan_counts_a_published_phase_as_copied(monkeypatch, capsys, tmp_path, data_file):
+    tiny = [x for s in [*TINY, "vae_steps=20", "vae_hidden=8", "vae_batch_size=16"] for x in ("--set", s)]
+    spot = ["train", "--algo", "spot", "--target", data_file, *tiny]
+    code, _, err = _bosa(monkeypatch, capsys, *spot, "--out", tmp_path / "first")
+    assert code == 0 and _plan_lines(err)["phase behavior"].split()[2] == "--set"  # nothing published yet
+    code, _, err = _bosa(monkeypatch, capsys, *spot, "--set", "steps=40", "--show-plan")
+    lines = _plan_lines(err)
+    assert code == 0 and lines["phase behavior"].split()[2:] == ["copied", "(published)", "~0", "s"]
+    assert lines["phase main"].split()[:2] == ["40", "updates"]
+    code, _, err = _bosa(monkeypatch, capsys, *spot, "--seed", "1", "--show-plan")  # another seed, other keys
+    assert code == 0 and "copied" not in err
+
+
 def test_the_plan_lists_the_datasets_to_build_and_builds_nothing(monkeypatch, capsys, tmp_path):
     code, _, err = _bosa(monkeypatch, capsys, "train", "--algo", "td3bc", "--target", "hopper-medium", "--target-fraction", "0.1", "--source", "hopper-mass-medium", "--show-plan")
     lines = _plan_lines(err)

@@ -3,7 +3,9 @@ their steps and where each count comes from, and the wall time this machine's ra
 (`bosa.rates`). A run at the paper's budget costs hours; the plan says so up front.
 
 A phase's count comes from the last layer that changed it: the algorithm's default (or the
-stored run being resumed), the budget tier (`--tier`), `--quick`, then each `--set` in order.
+stored run being resumed), the budget tier (`--tier`), `--quick`, then each `--set` in order. A
+pre-training phase the reuse store holds for the same rows, seed, settings and code (`bosa.reuse`)
+is copied, and costs nothing.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from bosa import checkpoint, rates
+from bosa import checkpoint, data, rates, reuse
 from bosa.algos import api
 from bosa.engine.config import TrainConfig, resolve
 from bosa.engine.loop import run_phases
@@ -60,29 +62,45 @@ class Item:
     source: str
     rate: float | None
     measured: bool
+    copied: bool = False  # published by an earlier run: copied, not computed
 
     @property
     def seconds(self) -> float | None:
-        return self.count / self.rate if self.rate else None
+        return 0.0 if self.copied else self.count / self.rate if self.rate else None
 
 
 def _item(kind, name, count, unit, source, key) -> Item:
     return Item(kind, name, count, unit, source, *rates.lookup(key))
 
 
-def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: int, source: dict[str, str], out: Path | None = None) -> list[Item]:
+def published(algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozenset[str]:
+    """The pre-training phases of a run on `rows` that the reuse store holds: the keys
+    `bosa.engine.loop.train` chains, looked up as `reuse.fetch` does."""
+    rows = rows if rows.domain is not None else data.mix(rows)
+    key, found = reuse.first_key(data.fingerprint(rows), seed, train_cfg.chunk), set()
+    for index, phase in enumerate(run_phases(algo, config, train_cfg)[:-1]):  # the last is "main"
+        key = reuse.next_key(key, index, phase)
+        if key is None or not (reuse.root() / key[:32] / "info.json").exists():
+            break  # a phase after a computed one has other inputs
+        found.add(phase.name)
+    return frozenset(found)
+
+
+def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: int, source: dict[str, str], out: Path | None = None, copied: frozenset[str] = frozenset()) -> list[Item]:
     """The work of a run: `builds` (dataset name, transitions), then each phase's remaining steps
-    (those a checkpoint in `out` holds are done), its one-time columns over `rows`, and the main
-    phase's evaluations."""
+    (those a checkpoint in `out` holds are done; the `copied` phases cost nothing), its one-time
+    columns over `rows`, and the main phase's evaluations."""
     items = [_item("build", name, n, "transitions", "", rates.COLLECT) for name, n in builds]
     for phase in run_phases(algo, config, train_cfg):
         ckpt = out / "checkpoints" / f"{phase.name}.ckpt" if out else None
         meta = checkpoint.load_meta(ckpt) if ckpt and ckpt.exists() else {}
         done = min(meta.get("step", 0), phase.steps)
-        if phase.steps > 0:
+        if phase.name in copied:
+            items.append(Item("phase", phase.name, phase.steps - done, "updates", "copied (published)", None, False, copied=True))
+        elif phase.steps > 0:
             items.append(_item("phase", phase.name, phase.steps - done, "updates", source.get(phase.name, ""), rates.phase_key(algo.name, phase, config)))
         columns = _item("columns", phase.name, rows, "rows", "one pass", rates.finish_key(algo.name, phase, config))
-        if phase.finish is not None and not meta.get("finished") and columns.rate:  # most passes take seconds
+        if phase.finish is not None and phase.name not in copied and not meta.get("finished") and columns.rate:  # most take seconds
             items.append(columns)
     every, steps = train_cfg.eval_every, train_cfg.steps
     left = next((i.count for i in items if i.kind == "phase" and i.name == "main"), 0)
@@ -108,6 +126,7 @@ def text(title: str, items: list[Item]) -> str:
         lines.append(f"  {i.kind:<8} {i.name:<20} {i.count:>11,} {i.unit:<11} {i.source:<18} {_duration(i.seconds)}".rstrip())
     known = [i for i in items if i.seconds is not None]
     total = _duration(sum(i.seconds for i in known))
+    known = [i for i in known if not i.copied]
     defaults = sum(not i.measured for i in known)
     if defaults == len(known):
         basis = "estimated from defaults measured on a 2-core CPU (docs/validation.md)"
