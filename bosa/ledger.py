@@ -53,6 +53,13 @@ def policies(names) -> dict:
     return {n: collect.policy_tag(*collect.parse_name(n)).removeprefix("-policies") for n in named}
 
 
+def current(cell: Path) -> bool:
+    """Whether a cell's zoo datasets still come from the shipped policies. A cell of a variant
+    exported again since is stale: reports leave it out, and the next sweep trains it again."""
+    trained_on = json.loads((Path(cell) / "request.json").read_text()).get("policies", {})
+    return policies(list(trained_on)) == trained_on
+
+
 def cell_dir(ledger: str | Path, seed: int) -> Path:
     """The cell of `seed` below a run's ledger folder (`results/<tier>/<suite>/<task>/<run>`)."""
     return Path(ledger) / f"seed{seed}"

@@ -55,13 +55,23 @@ class Cell:
 
 
 def suites(root: str | Path) -> dict[Path, list[Cell]]:
-    """The cells below `root` by suite folder (the folder above their tasks): `root` may be the
-    ledger or one suite of it."""
+    """The current cells (`bosa.ledger.current`) below `root` by suite folder (the folder above
+    their tasks): `root` may be the ledger or one suite of it."""
     found: dict[Path, list[Cell]] = {}
-    for c in ledger.cells(root):
+    for c in filter(ledger.current, ledger.cells(root)):
         summary, algo = json.loads((c / "summary.json").read_text()), json.loads((c / "request.json").read_text())["algo"]
         found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
     return found
+
+
+def stale(root: str | Path) -> list[Path]:
+    """The cells below `root` trained on zoo policies exported again since, left out of reports."""
+    return [c for c in ledger.cells(root) if not ledger.current(c)]
+
+
+def _stale_note(cells: list[Path], root: Path) -> str:
+    names = ", ".join(Path(os.path.relpath(c, root)).as_posix() for c in cells)
+    return f"Left out, trained on zoo policies exported again since (the next sweep trains them again): {names}.\n"
 
 
 def _natural(name: str) -> list:
@@ -329,8 +339,12 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
         *([(q, "The critic's last logged mean Q: on its batch, or on the target rows and the source rows whose TD term BOSA's filter keeps or cuts, with the share of source rows it keeps.")] if q else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]
+    for old in set(folder.glob("*.png")) - set(figures):  # a figure of cells no longer reported
+        old.unlink()
     md = [f"# {suite}\n"] + [f"{text}\n\n{report.markdown(rows)}" for rows, text in parts]
     md.append("Figures: " + ", ".join(f"[{p.name}]({p.name})" for p in figures) + "\n")
+    if left_out := stale(folder):
+        md.append(_stale_note(left_out, folder))
     checkpoint.atomic_write_bytes(folder / "report.md", "\n".join(md).encode())
     checkpoint.atomic_write_bytes(folder / "report.tex", "\n".join(_latex_table(rows, text) for rows, text in parts).encode())
     return final
@@ -381,6 +395,8 @@ def readme(root: str | Path, base: str | Path = ".") -> str:
             parts.append(f"{caption(cells, f'Table 1 ({name}): final score')}\n\n{report.markdown(table(cells, 'table1'))}")
     links = ", ".join(f"[{s}]({Path(os.path.relpath(folder, base), 'report.md').as_posix()})" for s, (folder, _) in found.items())
     parts.append(f"Each suite's tables, aggregates (IQM, optimality gap, probability of improvement) and figures: {links}.\n")
+    if left_out := stale(root):
+        parts.append(_stale_note(left_out, Path(root)))
     return "\n".join(parts)
 
 

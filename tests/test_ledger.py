@@ -105,6 +105,26 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
     manifest.write_text(manifest.read_text() + "\n")  # any change to the export
     after = ledger.request("spot", "hopper-medium", 0.1, ["hopper-random"], [], "cpu", 0, None)
     assert after["policies"]["hopper-medium"] != before["policies"]["hopper-medium"] and not ledger.holds(cell, after)
+    assert not ledger.current(cell)
+
+
+def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
+    root = tmp_path / "results"
+    shutil.copytree(results, root)
+    stale = root / "paper" / "sensitivity" / "hopper-50pct" / "spot-old" / "seed0"
+    shutil.copytree(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0", stale)
+    request = json.loads((stale / "request.json").read_text())
+    (stale / "request.json").write_text(json.dumps({**request, "policies": {"hopper-medium": "0000000000"}}))
+    assert ledger.current(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0") and not ledger.current(stale)
+    assert ledger_report.stale(root) == [stale]
+    assert {c.run for cells in ledger_report.suites(root).values() for c in cells} == set(RUNS)
+    assert "Left out, trained on zoo policies exported again since" in ledger_report.readme(root)
+    (root / "paper" / "sensitivity" / "curves-a-task-no-longer-reported.png").write_bytes(b"")
+    ledger_report.write(root)
+    assert not (root / "paper" / "sensitivity" / "curves-a-task-no-longer-reported.png").exists()
+    assert (root / "paper" / "sensitivity" / "curves-hopper-50pct.png").exists()
+    assert "sensitivity/hopper-50pct/spot-old/seed0" not in (root / "paper" / "sensitivity" / "report.md").read_text().split("Left out")[0]
+    assert "hopper-50pct/spot-old/seed0" in (root / "paper" / "sensitivity" / "report.md").read_text().split("Left out")[1]
 
 
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
