@@ -3,7 +3,8 @@
 A cell of the ledger is one run at one seed::
 
     results/<tier>/<suite>/<task>/<run>/seed<k>/
-        request.json   what was asked: algo, data (names, fraction, sources), --set, tier, seed
+        request.json   what was asked: algo, data (names, fraction, sources), --set, tier and
+                       the tier's values it sets (`budget`), seed
         config.json    the resolved configs and data record of the run (its run directory's)
         evals.csv      its target-env evaluations
         summary.json   final score, mean of the last K evaluations, the last logged training
@@ -15,8 +16,8 @@ equal request is copied rather than trained again (one run can fill a column of 
 SPOT on the mix in Table 1 and in the development suite). The request names the data by its
 recipe (zoo names or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`),
 not by its rows' sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines
-add up, a re-exported zoo variant makes its cells stale, and `summary.json` keeps each one's
-sha256 to pair them.
+add up, a re-exported zoo variant or a changed tier makes its cells stale, and `summary.json`
+keeps each one's sha256 to pair them.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import math
 import shutil
 import subprocess
 import time
+import typing
 from pathlib import Path
 
 import bosa
@@ -40,7 +42,28 @@ def request(algo: str, target: str, target_fraction: float, sources, sets, tier:
     return {
         "algo": algo, "target": target, "target_fraction": float(target_fraction), "sources": list(sources),
         "set": list(sets), "tier": tier, "seed": int(seed), "env": env, "policies": policies([target, *sources]),
+        "budget": budget(algo, tier, sets),
     }  # fmt: skip
+
+
+def budget(algo: str, tier: str, sets) -> dict:
+    """The tier's values (`bosa.engine.tiers`) of the settings `algo` has and no `--set` names."""
+    from bosa import algos
+    from bosa.engine import TrainConfig, tiers
+
+    keys = {*typing.get_type_hints(algos.get(algo).Config), *typing.get_type_hints(TrainConfig)}
+    named = {item.split("=", 1)[0].strip() for item in sets}
+    return {k: v for k, v in tiers.tier_overrides(tier, keys).items() if k not in named}
+
+
+def _trained_budget(cell: Path, asked: dict) -> dict:
+    """The budget a cell ran with: its request's, or for a cell recorded before requests named
+    one, its resolved config's values of the keys the budget has now."""
+    if "budget" in asked:
+        return asked["budget"]
+    record = json.loads((cell / "config.json").read_text())
+    values = {**record.get("train", {}), **record.get("config", {})}
+    return {k: values.get(k) for k in budget(asked["algo"], asked["tier"], asked["set"])}
 
 
 def policies(names) -> dict:
@@ -54,10 +77,12 @@ def policies(names) -> dict:
 
 
 def current(cell: Path) -> bool:
-    """Whether a cell's zoo datasets still come from the shipped policies. A cell of a variant
-    exported again since is stale: reports leave it out, and the next sweep trains it again."""
-    trained_on = json.loads((Path(cell) / "request.json").read_text()).get("policies", {})
-    return policies(list(trained_on)) == trained_on
+    """Whether a cell's zoo datasets still come from the shipped policies and its tier's values
+    are still the tier's. A stale cell (a zoo variant exported again since, a tier changed) is
+    left out of reports, and the next sweep trains it again."""
+    asked = json.loads((Path(cell) / "request.json").read_text())
+    trained_on = asked.get("policies", {})
+    return policies(list(trained_on)) == trained_on and _trained_budget(Path(cell), asked) == budget(asked["algo"], asked["tier"], asked["set"])
 
 
 def cell_dir(ledger: str | Path, seed: int) -> Path:
@@ -66,9 +91,13 @@ def cell_dir(ledger: str | Path, seed: int) -> Path:
 
 
 def holds(cell: Path, wanted: dict) -> bool:
-    """Whether `cell` is finished with exactly this request."""
+    """Whether `cell` is finished with exactly this request (budget included)."""
     path, summary = cell / "request.json", cell / "summary.json"
-    return path.exists() and summary.exists() and json.loads(path.read_text()) == json.loads(json.dumps(wanted))
+    if not (path.exists() and summary.exists()):
+        return False
+    asked, wanted = json.loads(path.read_text()), json.loads(json.dumps(wanted))
+    same = {k: v for k, v in asked.items() if k != "budget"} == {k: v for k, v in wanted.items() if k != "budget"}
+    return same and _trained_budget(cell, asked) == wanted.get("budget", {})
 
 
 def find(tier_root: str | Path, wanted: dict) -> Path | None:
@@ -144,6 +173,7 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
     summary = {
         "final_score": final, "last_k_mean": last_k, "k": min(LAST_K, len(evals)), "evaluations": len(evals),
         "last_metrics": last_metrics(run_dir), "steps": result["steps"], "wall_s": result["wall_s"], "reused_phases": result["reused_phases"],
+        "phase_steps": result.get("phase_steps", {}),
         "tier": record["train"].get("tier", "paper"), "commit": commit or code_commit(), "data_sha256": record["data"]["sha256"],
         "machine": provenance.machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip

@@ -71,7 +71,7 @@ def stale(root: str | Path) -> list[Path]:
 
 def _stale_note(cells: list[Path], root: Path) -> str:
     names = ", ".join(Path(os.path.relpath(c, root)).as_posix() for c in cells)
-    return f"Left out, trained on zoo policies exported again since (the next sweep trains them again): {names}.\n"
+    return f"Left out, trained on zoo policies exported again since or at a tier changed since (the next sweep trains them again): {names}.\n"
 
 
 def _natural(name: str) -> list:

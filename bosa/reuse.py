@@ -135,7 +135,7 @@ def next_key(previous: str | None, index: int, phase: Phase) -> str | None:
 
 def settings(phase: Phase) -> tuple:
     """What a phase computes beyond its data, seed, predecessors and code."""
-    return phase.name, phase.steps, phase.batch_size, phase.rows, phase.members, phase.target_ratio, phase.identity
+    return phase.name, phase.steps, phase.batch_size, phase.rows, phase.members, phase.target_ratio, phase.identity, phase.early_stop
 
 
 def _files(out: Path, name: str) -> list[Path]:

@@ -15,7 +15,8 @@ from flax import serialization
 from bosa import algos, checkpoint, cli, engine, reuse, train
 from bosa.data import mix
 from bosa.errors import UserError
-from bosa.algos import api
+from bosa.algos import api, common
+from bosa.engine import plan
 from bosa.data import save
 from hopper_controller import rollouts
 
@@ -283,3 +284,33 @@ def test_extending_a_run_that_ended_inside_a_chunk_matches_the_longer_run(tmp_pa
     run("extended", 25, resume=True)
     run("straight", 25)
     assert _state_bytes(tmp_path / "extended", "main") == _state_bytes(tmp_path / "straight", "main")
+
+
+def test_an_ensemble_stops_when_its_held_out_loss_stops_improving_and_stays_stopped(tmp_path, data_file):
+    """BOSA's transition ensemble with a patience ends before its cap once the held-out rows'
+    log-likelihood has not risen 0.01 nats in that many steps; resuming trains it no further; the
+    run's result and the plan say what it did."""
+    tiny = ["hidden=16,16", "vae_hidden=16", "vae_steps=50", "vae_batch_size=32", "batch_size=32", "steps=50", "chunk=50", "eval_every=1000", "eval_episodes=1"]  # fmt: skip
+    sets = [*tiny, "transition_steps=20000", "ensemble=2", "filter_chunk=256", "transition_holdout=0.2", "transition_patience=200", "vae_lr=0.01"]
+    out = tmp_path / "bosa"
+    train.run("bosa", str(data_file), out=out, sets=sets, progress=False, reuse_phases=False)
+    logged = _rows(out / "metrics-transition.csv")
+    held = [float(r["holdout_nll"]) for r in logged]
+    stopped = int(logged[-1]["step"])
+    assert 200 <= stopped < 20000 and all(np.isfinite(held))
+    steps = np.array([int(r["step"]) for r in logged])
+    window = steps > stopped - 200  # the last 200 steps bettered the best before them by under 0.01 nats
+    assert window.sum() >= 4 and min(np.array(held)[window]) >= min(np.array(held)[~window]) - 0.01
+    assert api.EarlyStop("holdout_nll", 200, 0.01).stop_step([(int(r["step"]), h) for r, h in zip(logged, held)]) == stopped
+    result = json.loads((out / "result.json").read_text())
+    assert result["phase_steps"] == {"behavior": 50, "transition": stopped, "main": 50}
+    before = _state_bytes(out, "transition")
+    train.run("bosa", str(data_file), out=out, sets=[*sets, "steps=100"], resume=True, progress=False, reuse_phases=False)
+    assert _state_bytes(out, "transition") == before and int(_rows(out / "metrics-transition.csv")[-1]["step"]) == stopped
+
+    algo = algos.get("bosa")
+    config, train_cfg = engine.resolve(algo, sets, "hopper", "medium", None, "paper")
+    phases = {i.name: i for i in plan.make(algo, config, train_cfg, None, [], 1000, {}) if i.kind == "phase"}
+    assert phases["transition"].unit == "updates max" and phases["behavior"].unit == "updates"
+    with pytest.raises(ValueError, match="held-out fraction"):
+        common.cvae_phase("behavior", 10, ("observations",), "actions", patience=5)

@@ -53,6 +53,27 @@ class Spec:
 
 
 @dataclass(frozen=True)
+class EarlyStop:
+    """End a phase once the logged `metric` (a held-out loss, one value per logged chunk) has not
+    fallen `min_delta` below its best for `patience` steps, as MBPO stops its models (5 epochs
+    without a 1% gain). The phase's `steps` stays its cap."""
+
+    metric: str
+    patience: int
+    min_delta: float
+
+    def stop_step(self, history: list[tuple[int, float]]) -> int | None:
+        """The step at which `history` ((step, value) per logged chunk, in order) says to stop."""
+        best, best_step = float("inf"), 0
+        for step, value in history:
+            if value < best - self.min_delta:  # NaN never improves
+                best, best_step = value, step
+            elif step - best_step >= self.patience:
+                return step
+        return None
+
+
+@dataclass(frozen=True)
 class Phase:
     """One training stage: `steps` calls of `update` on batches drawn from `rows`.
 
@@ -62,7 +83,7 @@ class Phase:
     runs once when the phase ends; `columns` maps names to arrays with one row per transition.
     `identity` names what the phase computes beyond its data, seed and the fields above (e.g. a
     model's settings): equal identities give equal results, so a finished phase may be reused
-    by another run (`bosa.reuse`). None: never reused.
+    by another run (`bosa.reuse`). None: never reused. `early_stop` may end it before `steps`.
     """
 
     name: str
@@ -75,6 +96,7 @@ class Phase:
     target_ratio: float | None = None
     finish: Callable[..., tuple[Any, dict]] | None = None
     identity: str | None = None
+    early_stop: EarlyStop | None = None
 
 
 def no_pretrain(config) -> tuple[Phase, ...]:

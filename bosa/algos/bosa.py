@@ -109,7 +109,9 @@ class Config(common.TD3Config):
     value_on_target: bool = False  # ablation: True: TD on D_target rows only, no filter
     # the two CVAEs (the paper's appendix, "Dataset and Hyper-parameters": its two CVAE tables)
     vae_steps: int = 100_000  # updates of the behavior CVAE π̂_β_mix
-    transition_steps: int = 100_000  # updates of the transition ensemble T̂_target
+    transition_steps: int = 100_000  # updates of the transition ensemble T̂_target (its cap with a patience)
+    transition_holdout: float = 0.0  # fraction of D_target left out of the ensemble's loss, to stop it on
+    transition_patience: int = 0  # steps without a 0.01-nat gain in held-out log-likelihood that end its fit; 0: never
     vae_hidden: int = 750  # width of both CVAEs' encoder and decoder layers (two each)
     vae_lr: float = 1e-3  # Adam learning rate of both CVAEs
     vae_batch_size: int = 256  # rows per CVAE update (per member for the ensemble)
@@ -124,7 +126,8 @@ def pretrain(config: Config):
     behavior = common.cvae_phase("behavior", config.vae_steps, x=("observations",), y="actions", **cvae)
     transition = common.cvae_phase(
         "transition", config.transition_steps, x=("observations", "actions"), y="next_observations",
-        rows="target", members=config.ensemble, finish=TransitionFilter(config.ensemble, config.filter_samples, config.filter_chunk), **cvae,
+        rows="target", members=config.ensemble, finish=TransitionFilter(config.ensemble, config.filter_samples, config.filter_chunk),
+        holdout=config.transition_holdout, patience=config.transition_patience, **cvae,
     )  # fmt: skip
     return (behavior, transition) if uses_filter(config) else (behavior,)
 

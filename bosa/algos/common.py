@@ -9,6 +9,7 @@ supplies its actor loss (and, if it changes value learning, its critic loss).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, is_dataclass
 from typing import Any, Callable
 
@@ -19,7 +20,7 @@ from flax import struct
 from flax.training.train_state import TrainState
 
 from bosa import nets
-from bosa.algos.api import Phase, Spec
+from bosa.algos.api import EarlyStop, Phase, Spec
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,18 @@ def act(state: TD3State, obs):
 # --- CVAE pre-training ---------------------------------------------------------------------
 
 
+def held_out(rows, fraction):
+    """A fixed pseudo-random `fraction` of `rows` (the last axis is one row's values), picked by
+    hashing each row: the same rows in every batch and after the phase, so never trained on."""
+    words = jax.lax.bitcast_convert_type(rows, jnp.uint32)
+    mult = (2 * jnp.arange(words.shape[-1], dtype=jnp.uint32) + 1) * jnp.uint32(0x9E3779B1)
+    h = (words * mult).sum(-1, dtype=jnp.uint32)
+    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
+    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
+    h = h ^ (h >> 16)
+    return (h >> 8).astype(jnp.float32) < fraction * 2.0**24
+
+
 @struct.dataclass
 class FitState:
     """A density model being fitted (an ensemble when its leaves have a member axis)."""
@@ -157,7 +170,10 @@ def _column_norm(spec: Spec, column: str) -> nets.Normalizer:
 
 @dataclass(frozen=True)
 class CVAEFit:
-    """init/update of a phase fitting p(batch[y] | batch[x...])."""
+    """init/update of a phase fitting p(batch[y] | batch[x...]); with `holdout`, that fraction of
+    the rows (`held_out`) is left out of the loss and logged as `holdout_nll`: -ELBO in nats per
+    row, the units of the log-likelihoods BOSA's thresholds compare (`nets.Density.elbo`, with
+    the default latent of 2·dim(y) an affine map of the loss)."""
 
     x: tuple[str, ...]
     y: str
@@ -165,6 +181,7 @@ class CVAEFit:
     hidden: int
     lr: float
     kl_weight: float
+    holdout: float = 0.0
 
     def init(self, key, spec: Spec, config):
         x_norm = nets.Normalizer.concat(*(_column_norm(spec, c) for c in self.x))
@@ -175,18 +192,27 @@ class CVAEFit:
         return FitState(model, optax.adam(self.lr).init(model.params), jnp.zeros((), jnp.int32))
 
     def loss(self, params, model: nets.Density, batch, key):
-        inputs = jnp.concatenate([batch[c] for c in self.x], -1)
+        """Sum over members of each member's mean loss on its batch's fitted rows; the held-out rows' mean."""
+        inputs, outputs = jnp.concatenate([batch[c] for c in self.x], -1), batch[self.y]
         if self.members is None:
-            return model.replace(params=params).loss(inputs, batch[self.y], key).mean()
-        keys = jax.random.split(key, self.members)
-        per_member = jax.vmap(lambda m, p, i, o, k: m.replace(params=p).loss(i, o, k).mean())
-        return per_member(model, params, inputs, batch[self.y], keys).sum()
+            per_row = model.replace(params=params).loss(inputs, outputs, key)
+        else:
+            keys = jax.random.split(key, self.members)
+            per_row = jax.vmap(lambda m, p, i, o, k: m.replace(params=p).loss(i, o, k))(model, params, inputs, outputs, keys)
+        if not self.holdout:
+            return per_row.mean(-1).sum(), {}
+        held = held_out(jnp.concatenate([inputs, outputs], -1), self.holdout).astype(per_row.dtype)
+        fitted = (per_row * (1 - held)).sum(-1) / jnp.maximum((1 - held).sum(-1), 1.0)
+        held_loss = (per_row * held).sum() / held.sum()  # NaN (not computed) in a batch without held-out rows
+        dim = outputs.shape[-1]
+        nll = 2 * dim / self.kl_weight * held_loss + 0.5 * dim * math.log(2 * math.pi * self.kl_weight / 4)
+        return fitted.sum(), {"holdout_nll": nll}
 
     def update(self, state: FitState, batch, key):
-        loss, grads = jax.value_and_grad(self.loss)(state.model.params, state.model, batch, key)
+        (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.model.params, state.model, batch, key)
         updates, opt_state = optax.adam(self.lr).update(grads, state.opt_state)
         model = state.model.replace(params=optax.apply_updates(state.model.params, updates))
-        return FitState(model, opt_state, state.step + 1), {"cvae_loss": loss / (self.members or 1)}
+        return FitState(model, opt_state, state.step + 1), {"cvae_loss": loss / (self.members or 1), **metrics}
 
 
 @functools.cache  # the same arguments give the same Phase, so its compiled programs are reused
@@ -202,14 +228,21 @@ def cvae_phase(
     batch_size: int = 256,
     kl_weight: float = 0.5,
     finish=None,
+    holdout: float = 0.0,
+    patience: int = 0,
 ) -> Phase:
     """A phase fitting a CVAE p(batch[y] | batch[x...]) (the paper's appendix, "Dataset and
     Hyper-parameters", its CVAE tables: Adam 1e-3, batch 256, ELBO with KL weight 0.5).
 
     With `members`, an ensemble, each member on its own batch. Its final `FitState.model` is
-    the fitted `nets.Density`. The phase is reusable across runs (`Phase.identity`) when
-    `finish` is None or a dataclass, whose fields then say all it does.
+    the fitted `nets.Density`. With `patience`, the phase ends once the log-likelihood of the
+    `holdout` fraction of its rows has not risen 0.01 nats in that many steps (`api.EarlyStop`). The phase
+    is reusable across runs (`Phase.identity`) when `finish` is None or a dataclass, whose fields
+    then say all it does.
     """
-    fit = CVAEFit(tuple(x), y, members, hidden, lr, kl_weight)
-    identity = f"{fit!r} finish={finish!r}" if finish is None or is_dataclass(finish) else None
-    return Phase(name, steps, fit.init, fit.update, batch_size, rows, members, finish=finish, identity=identity)
+    if patience and not 0 < holdout < 1:
+        raise ValueError(f"phase '{name}': early stopping (patience {patience}) needs a held-out fraction in (0, 1), got {holdout}")
+    fit = CVAEFit(tuple(x), y, members, hidden, lr, kl_weight, holdout)
+    stop = EarlyStop("holdout_nll", patience, min_delta=0.01) if patience else None
+    identity = f"{fit!r} stop={stop!r} finish={finish!r}" if finish is None or is_dataclass(finish) else None
+    return Phase(name, steps, fit.init, fit.update, batch_size, rows, members, finish=finish, identity=identity, early_stop=stop)

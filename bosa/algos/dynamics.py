@@ -29,6 +29,7 @@ import optax
 from flax import struct
 
 from bosa import nets
+from bosa.algos import common
 from bosa.algos.api import Phase, Spec
 
 # --- termination functions (MBPO's `static` functions, on next observations) -------------------
@@ -147,15 +148,8 @@ class FitState:
 
 
 def held_out(obs, act, fraction):
-    """A fixed pseudo-random `fraction` of transitions, picked by hashing each row's (s, a): the
-    same rows in every batch and in `finish`, never trained on."""
-    words = jax.lax.bitcast_convert_type(jnp.concatenate([obs, act], -1), jnp.uint32)
-    mult = (2 * jnp.arange(words.shape[-1], dtype=jnp.uint32) + 1) * jnp.uint32(0x9E3779B1)
-    h = (words * mult).sum(-1, dtype=jnp.uint32)
-    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
-    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
-    h = h ^ (h >> 16)
-    return (h >> 8).astype(jnp.float32) < fraction * 2.0**24
+    """A fixed pseudo-random `fraction` of transitions, picked by hashing each row's (s, a)."""
+    return common.held_out(jnp.concatenate([obs, act], -1), fraction)
 
 
 def _targets(batch):

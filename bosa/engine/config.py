@@ -40,7 +40,7 @@ class TrainConfig:
 # fixes BOSA's λ).
 RANGES = (
     (("lr_decay_steps",), "at least 1", lambda v: v >= 1),
-    (("_steps", "eval_every", "checkpoint_every", "filter_chunk", "lr", "_lr"), "at least 0", lambda v: v >= 0),
+    (("_steps", "_patience", "eval_every", "checkpoint_every", "filter_chunk", "lr", "_lr"), "at least 0", lambda v: v >= 0),
     (
         ("steps", "chunk", "_chunk", "eval_episodes", "batch_size", "_batch_size", "rollout_batch", "hidden", "_hidden",
          "_samples", "ensemble", "elites", "n_actions", "horizon", "policy_delay", "retain_updates"),

@@ -114,10 +114,18 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
             run.spec = dataclasses.replace(spec, pretrained=dict(pretrained))
             state = _phase(run, phase, resuming, reuse_key, reused, copyable, phases_from, column_stats)
             pretrained[phase.name] = state
-    evals = list(csv.DictReader((out / "evals.csv").open())) if (out / "evals.csv").exists() else []
+    evals = rundir.CsvLog.read(out / "evals.csv")
     last = {k: float(v) for k, v in evals[-1].items()} if evals else None
-    checkpoint.atomic_write_json(out / "result.json", {"steps": train_cfg.steps, "wall_s": run.wall(), "reused_phases": reused, "last_eval": last})
+    trained = {p.name: _last_step(out / ("metrics.csv" if p.name == "main" else f"metrics-{p.name}.csv")) for p in phases}
+    result = {"steps": train_cfg.steps, "wall_s": run.wall(), "reused_phases": reused, "phase_steps": trained, "last_eval": last}
+    checkpoint.atomic_write_json(out / "result.json", result)
     return state
+
+
+def _last_step(metrics_csv: Path) -> int:
+    """The last step a phase logged (fewer than its steps when it stopped early); 0 if none."""
+    rows = rundir.CsvLog.read(metrics_csv)
+    return int(rows[-1]["step"]) if rows else 0
 
 
 def run_phases(algo: api.Algorithm, config, train_cfg: TrainConfig) -> tuple[api.Phase, ...]:
@@ -208,6 +216,8 @@ def _run_phase(run: Run, phase: api.Phase, state, step: int, key, ckpt: Path, re
         evals_log = rundir.CsvLog(run.out / "evals.csv", step if resuming else None)
         policy = jax.jit(run.algo.act)
     run.bar.phase(phase.name, phase.steps, step)
+    stop = phase.early_stop
+    watched = [(int(r["step"]), float(r[stop.metric])) for r in rundir.CsvLog.read(metrics_log.path)] if stop and resuming else []
     chunk_keys = jax.random.fold_in(key, 1)
     timed, evaluated = [], 0  # (updates, seconds) of each chunk, for this machine's rates (`bosa.rates`)
     while step < phase.steps:
@@ -244,6 +254,12 @@ def _run_phase(run: Run, phase: api.Phase, state, step: int, key, ckpt: Path, re
             run.bar.log(f"step {step}: normalized score {summary['normalized_mean']:.1f} ± {summary['normalized_std']:.1f}")
             info = f"score {summary['normalized_mean']:.1f} " + info
         run.bar.advance(step, info)
+        if stop is not None:
+            watched.append((step, row[stop.metric]))
+            if stop.stop_step(watched) is not None:  # saved as finished: a resumed run trains it no further
+                checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, wall_s=run.wall(), reuse_key=reuse_key)
+                run.bar.log(f"{phase.name}: stopped at step {step}: {stop.metric} {min(v for _, v in watched):.4g} was not bettered by {stop.min_delta:.0%} in {stop.patience} steps")
+                break
         if _due(start, step, cfg.checkpoint_every) or step == phase.steps:
             checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=run.wall(), reuse_key=reuse_key)
     if len(timed) > 1:  # the median chunk after the first: a chunk of a new length compiles

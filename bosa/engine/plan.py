@@ -97,8 +97,9 @@ def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: 
         done = min(meta.get("step", 0), phase.steps)
         if phase.name in copied:
             items.append(Item("phase", phase.name, phase.steps - done, "updates", "copied (published)", None, False, copied=True))
-        elif phase.steps > 0:
-            items.append(_item("phase", phase.name, phase.steps - done, "updates", source.get(phase.name, ""), rates.phase_key(algo.name, phase, config)))
+        elif phase.steps > 0:  # an early-stopped phase's steps are its cap
+            unit = "updates max" if phase.early_stop else "updates"
+            items.append(_item("phase", phase.name, phase.steps - done, unit, source.get(phase.name, ""), rates.phase_key(algo.name, phase, config)))
         columns = _item("columns", phase.name, rows, "rows", "one pass", rates.finish_key(algo.name, phase, config))
         if phase.finish is not None and phase.name not in copied and not meta.get("finished") and columns.rate:  # most take seconds
             items.append(columns)

@@ -52,6 +52,11 @@ class CsvLog:
         writer.writerows(rows)
         checkpoint.atomic_write_bytes(self.path, buf.getvalue().encode())
 
+    @staticmethod
+    def read(path: Path) -> list[dict]:
+        """A log's rows (none if it does not exist)."""
+        return list(csv.DictReader(path.open())) if path.exists() else []
+
     def write(self, row: dict):
         new = self.fields is None
         if new:

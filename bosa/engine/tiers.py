@@ -3,9 +3,10 @@
 `paper` is the appendix: 10⁶ main updates, CVAEs and models 10⁵ steps (750 wide), 5 ensemble
 members, 10 filter samples; the algorithms' own defaults are this tier. `cpu` fits one cell of
 the paper's Table 1 (BOSA, SPOT on the mix and SPOT on the 10% target, at one task and seed,
-datasets included) into one 2-core machine's life, about 2 h 15 min with one run per core
-(docs/validation.md measures each phase), by cutting steps and filter samples, not widths or
-ensemble sizes.
+datasets included) into one 2-core machine's life, with one run per core (docs/validation.md
+measures each phase), by cutting steps and filter samples, not widths or ensemble sizes, and by
+stopping the transition ensemble on held-out target rows. A cell records the tier's values it ran
+with (`bosa.ledger.budget`), so a cell of an earlier `cpu` is stale.
 A tier sits between the task's defaults and `--set`: `--set` still overrides any key.
 """
 
@@ -17,7 +18,9 @@ TIERS: dict[str, dict[str, object]] = {
         "steps": 100_000,  # main-phase updates
         "eval_every": 5_000,
         "vae_steps": 30_000,  # behavior CVAE (SPOT, BOSA)
-        "transition_steps": 30_000,  # BOSA's transition ensemble, 5 members
+        "transition_steps": 30_000,  # BOSA's transition ensemble, 5 members: the cap
+        "transition_holdout": 0.05,  # ... 5% of D_target held out (5,000 rows of a 10% target, MBPO's cap)
+        "transition_patience": 3_000,  # ... ends once their log-likelihood gains < 0.01 nats in 3,000 steps
         "filter_samples": 4,  # importance samples per row in BOSA's filter
         "model_steps": 30_000,  # MOPO/MABE dynamics ensemble
         "prior_steps": 30_000,  # MABE's behavioral prior
