@@ -108,6 +108,30 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
     assert not ledger.current(cell)
 
 
+def test_a_cell_of_a_tier_changed_since_is_stale_and_trained_again(tmp_path, monkeypatch):
+    """A request records the tier's values its algorithm has (not those a --set names); a cell
+    recorded before requests did is judged by its resolved config."""
+    from bosa.engine import tiers
+
+    wanted = ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], ["transition_steps=500"], "cpu", 0, None)
+    assert wanted["budget"]["transition_patience"] == tiers.TIERS["cpu"]["transition_patience"] and "transition_steps" not in wanted["budget"]
+    assert ledger.budget("spot", "cpu", []).keys() == {"steps", "eval_every", "vae_steps"} and ledger.budget("bosa", "paper", []) == {}
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    (cell / "summary.json").write_text("{}")
+    (cell / "request.json").write_text(json.dumps(wanted))
+    assert ledger.holds(cell, wanted) and ledger.current(cell)
+    monkeypatch.setitem(tiers.TIERS, "cpu", {**tiers.TIERS["cpu"], "transition_patience": 1000})
+    assert not ledger.current(cell) and not ledger.holds(cell, ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], ["transition_steps=500"], "cpu", 0, None))
+    old = {k: v for k, v in wanted.items() if k != "budget"}  # recorded before requests named a budget
+    config = {"config": {**{k: v for k, v in wanted["budget"].items() if k != "steps"}, "transition_steps": 500}, "train": {"steps": 100_000, "eval_every": 5000}}
+    (cell / "request.json").write_text(json.dumps(old))
+    (cell / "config.json").write_text(json.dumps(config))
+    assert not ledger.current(cell)
+    monkeypatch.setitem(tiers.TIERS, "cpu", {**tiers.TIERS["cpu"], "transition_patience": wanted["budget"]["transition_patience"]})
+    assert ledger.current(cell) and ledger.holds(cell, wanted)
+
+
 def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
