@@ -144,14 +144,16 @@ def _files(out: Path, name: str) -> list[Path]:
     return [p for p in candidates if (out / p).exists()]
 
 
+def published(key: str) -> bool:
+    """Whether the store holds a finished phase under `key`."""
+    return (root() / key[:32] / "info.json").exists()
+
+
 def fetch(key: str, out: Path, name: str) -> Path | None:
     """Copy a published phase's columns and metrics into run directory `out` and return its
     checkpoint, for the engine to load and save there with the run's own metadata; None if the
     phase was never published."""
-    entry = root() / key[:32]
-    if not (entry / "info.json").exists():
-        return None
-    return copy_phase(entry, out, name)
+    return copy_phase(root() / key[:32], out, name) if published(key) else None
 
 
 def copy_phase(src: Path, out: Path, name: str) -> Path:

@@ -80,7 +80,7 @@ def published(algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozens
     key, found = reuse.first_key(data.fingerprint(rows), seed, train_cfg.chunk), set()
     for index, phase in enumerate(run_phases(algo, config, train_cfg)[:-1]):  # the last is "main"
         key = reuse.next_key(key, index, phase)
-        if key is None or not (reuse.root() / key[:32] / "info.json").exists():
+        if key is None or not reuse.published(key):
             break  # a phase after a computed one has other inputs
         found.add(phase.name)
     return frozenset(found)
