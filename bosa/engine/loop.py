@@ -258,7 +258,7 @@ def _run_phase(run: Run, phase: api.Phase, state, step: int, key, ckpt: Path, re
             watched.append((step, row[stop.metric]))
             if stop.stop_step(watched) is not None:  # saved as finished: a resumed run trains it no further
                 checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, wall_s=run.wall(), reuse_key=reuse_key)
-                run.bar.log(f"{phase.name}: stopped at step {step}: {stop.metric} {min(v for _, v in watched):.4g} was not bettered by {stop.min_delta:.0%} in {stop.patience} steps")
+                run.bar.log(f"{phase.name}: stopped at step {step}: {stop.metric} {min(v for _, v in watched):.4g} was not bettered by {stop.min_delta:g} in {stop.patience} steps")
                 break
         if _due(start, step, cfg.checkpoint_every) or step == phase.steps:
             checkpoint.save(ckpt, state, phase=phase.name, step=step, wall_s=run.wall(), reuse_key=reuse_key)
