@@ -180,6 +180,13 @@ class Density:
         y, recon, kl = self._reconstruct(x, y, key)
         return _normal_log_prob(y, recon, math.sqrt(self.kl_weight / 4)).sum(-1) - kl.sum(-1)
 
+    def nll_of_loss(self, loss):
+        """-`elbo` in nats per row from the value of `loss` (affine in each other with the default
+        latent of 2·dim(y)), e.g. to report a held-out loss in the units of BOSA's thresholds."""
+        dim = self.net.y_dim
+        assert self.net.latent_dim == 2 * dim, "loss and ELBO are affine only with a latent of 2·dim(y)"
+        return 2 * dim / self.kl_weight * loss + 0.5 * dim * math.log(2 * math.pi * self.kl_weight / 4)
+
     def log_prob(self, x, y, key, samples: int = 10, decoder_std: float | None = None):
         """Importance-sampled log p(y | x) with `samples` latents per row, decoded in one pass.
 

@@ -101,3 +101,11 @@ def test_bounded_cvae_samples_actions_in_the_box():
     density = nets.make_density(jax.random.PRNGKey(0), norm, nets.Normalizer.identity(2), hidden=16, bounded=True)
     a = density.sample(jnp.ones((10, 3)) * 100, jax.random.PRNGKey(1))
     assert a.shape == (10, 2) and float(jnp.abs(a).max()) <= 1.0
+
+
+def test_nll_of_loss_is_minus_the_elbo_on_the_same_latent():
+    x_norm, y_norm = nets.Normalizer.of(jnp.zeros(3), jnp.ones(3)), nets.Normalizer.of(jnp.ones(2), 2 * jnp.ones(2))
+    model = nets.make_density(jax.random.PRNGKey(0), x_norm, y_norm, hidden=16)
+    x, y = jax.random.normal(jax.random.PRNGKey(1), (64, 3)), jax.random.normal(jax.random.PRNGKey(2), (64, 2))
+    key = jax.random.PRNGKey(3)
+    np.testing.assert_allclose(model.nll_of_loss(model.loss(x, y, key)), -model.elbo(x, y, key), rtol=1e-5, atol=1e-5)

@@ -9,7 +9,6 @@ supplies its actor loss (and, if it changes value learning, its critic loss).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, is_dataclass
 from typing import Any, Callable
 
@@ -172,8 +171,7 @@ def _column_norm(spec: Spec, column: str) -> nets.Normalizer:
 class CVAEFit:
     """init/update of a phase fitting p(batch[y] | batch[x...]); with `holdout`, that fraction of
     the rows (`held_out`) is left out of the loss and logged as `holdout_nll`: -ELBO in nats per
-    row, the units of the log-likelihoods BOSA's thresholds compare (`nets.Density.elbo`, with
-    the default latent of 2·dim(y) an affine map of the loss)."""
+    row (`nets.Density.nll_of_loss`), the units of the log-likelihoods BOSA's thresholds compare."""
 
     x: tuple[str, ...]
     y: str
@@ -204,9 +202,7 @@ class CVAEFit:
         held = held_out(jnp.concatenate([inputs, outputs], -1), self.holdout).astype(per_row.dtype)
         fitted = (per_row * (1 - held)).sum(-1) / jnp.maximum((1 - held).sum(-1), 1.0)
         held_loss = (per_row * held).sum() / held.sum()  # NaN (not computed) in a batch without held-out rows
-        dim = outputs.shape[-1]
-        nll = 2 * dim / self.kl_weight * held_loss + 0.5 * dim * math.log(2 * math.pi * self.kl_weight / 4)
-        return fitted.sum(), {"holdout_nll": nll}
+        return fitted.sum(), {"holdout_nll": model.nll_of_loss(held_loss)}
 
     def update(self, state: FitState, batch, key):
         (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.model.params, state.model, batch, key)
