@@ -90,11 +90,11 @@ def run(
     title = f"{algo} on {target}" + (f" ({target_fraction:.0%})" if target_fraction < 1 else "") + "".join(f" + {s}" for s in sources) + f", seed {seed}"
     load_mixed = lambda: zoo.load_mix(tgt, target_fraction, [files.get(s, s) for s in sources], seed)
     mixed, copied = None, frozenset()
-    if not builds and reuse_phases and phases_from is None:  # the rows are at hand: find the published phases
+    if not builds and (phases_from is not None or reuse_phases):  # the rows are at hand: find the phases to copy
         tgt = tgt or zoo.load(target)
         mixed = load_mixed()
-        copied = plan.published(algorithm, config, train_cfg, mixed, seed)
-    print(plan.text(title, plan.make(algorithm, config, train_cfg, env, builds, rows, where, out if resume else None, copied)), file=sys.stderr, flush=True)
+        copied = plan.from_run(phases_from, algorithm, config, train_cfg, mixed, seed) if phases_from else plan.published(algorithm, config, train_cfg, mixed, seed)
+    print(plan.text(title, plan.make(algorithm, config, train_cfg, env, builds, rows, where, out if resume else None, copied, "--phases-from" if phases_from else "published")), file=sys.stderr, flush=True)
     if show_plan:
         return out
     tgt = tgt or zoo.load(target)

@@ -71,7 +71,7 @@ def test_the_plan_names_each_phase_its_steps_and_where_they_come_from(monkeypatc
     assert lines["evaluate main"].split()[3:6] == ["4", "×", "5"]  # every 500 of 2000 updates, 5 episodes
 
 
-def test_the_plan_counts_a_published_phase_as_copied(monkeypatch, capsys, tmp_path, data_file):
+def test_the_plan_counts_a_published_or_named_phase_as_copied(monkeypatch, capsys, tmp_path, data_file):
     tiny = [x for s in [*TINY, "vae_steps=20", "vae_hidden=8", "vae_batch_size=16"] for x in ("--set", s)]
     spot = ["train", "--algo", "spot", "--target", data_file, *tiny]
     code, _, err = _bosa(monkeypatch, capsys, *spot, "--out", tmp_path / "first")
@@ -82,6 +82,10 @@ def test_the_plan_counts_a_published_phase_as_copied(monkeypatch, capsys, tmp_pa
     assert lines["phase main"].split()[:2] == ["40", "updates"]
     code, _, err = _bosa(monkeypatch, capsys, *spot, "--seed", "1", "--show-plan")  # another seed, other keys
     assert code == 0 and "copied" not in err
+    code, _, err = _bosa(monkeypatch, capsys, *spot, "--phases-from", tmp_path / "first", "--show-plan")
+    assert code == 0 and _plan_lines(err)["phase behavior"].split()[2:] == ["copied", "(--phases-from)", "~0", "s"]
+    code, _, err = _bosa(monkeypatch, capsys, *spot, "--seed", "1", "--phases-from", tmp_path / "first", "--show-plan")
+    assert code == 2 and "seed 0 there, 1 here" in err  # refused before any work
 
 
 def test_the_plan_lists_the_datasets_to_build_and_builds_nothing(monkeypatch, capsys, tmp_path):

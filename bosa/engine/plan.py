@@ -18,7 +18,7 @@ from typing import Sequence
 from bosa import checkpoint, data, rates, reuse
 from bosa.algos import api
 from bosa.engine.config import TrainConfig, resolve
-from bosa.engine.loop import run_phases
+from bosa.engine.loop import phases_from_run, run_phases
 
 # `--quick`: every phase capped at a few thousand steps and the CVAEs at 256 units: a look at
 # the whole pipeline in minutes, not its results. Only the keys an algorithm has apply.
@@ -86,9 +86,18 @@ def published(algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozens
     return frozenset(found)
 
 
-def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: int, source: dict[str, str], out: Path | None = None, copied: frozenset[str] = frozenset()) -> list[Item]:
+def from_run(src: Path, algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozenset[str]:
+    """The pre-training phases `--phases-from src` supplies, as `bosa.engine.loop.train` finds
+    them (a run that does not match is refused here, before any work)."""
+    rows = rows if rows.domain is not None else data.mix(rows)
+    record = {"data": {"sha256": data.fingerprint(rows)}}
+    return frozenset(phases_from_run(Path(src), algo, config, train_cfg, seed, record, run_phases(algo, config, train_cfg)))
+
+
+def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: int, source: dict[str, str], out: Path | None = None, copied: frozenset[str] = frozenset(), copied_from: str = "published") -> list[Item]:
     """The work of a run: `builds` (dataset name, transitions), then each phase's remaining steps
-    (those a checkpoint in `out` holds are done; the `copied` phases cost nothing), its one-time
+    (those a checkpoint in `out` holds are done; the `copied` phases, published or from
+    `--phases-from`, cost nothing), its one-time
     columns over `rows`, and the main phase's evaluations."""
     items = [_item("build", name, n, "transitions", "", rates.COLLECT) for name, n in builds]
     for phase in run_phases(algo, config, train_cfg):
@@ -96,7 +105,7 @@ def make(algo, config, train_cfg, env, builds: Sequence[tuple[str, int]], rows: 
         meta = checkpoint.load_meta(ckpt) if ckpt and ckpt.exists() else {}
         done = min(meta.get("step", 0), phase.steps)
         if phase.name in copied:
-            items.append(Item("phase", phase.name, phase.steps - done, "updates", "copied (published)", None, False, copied=True))
+            items.append(Item("phase", phase.name, phase.steps - done, "updates", f"copied ({copied_from})", None, False, copied=True))
         elif phase.steps > 0:  # an early-stopped phase's steps are its cap
             unit = "updates max" if phase.early_stop else "updates"
             items.append(_item("phase", phase.name, phase.steps - done, unit, source.get(phase.name, ""), rates.phase_key(algo.name, phase, config)))
