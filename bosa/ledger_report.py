@@ -165,7 +165,8 @@ def aggregates(cells: list[Cell], suite: str) -> tuple[list[dict], list[dict]]:
 def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
     """Per task and BOSA run (a variant's too), its final score minus SPOT's on the mix and on the
     target alone at the seeds both ran (paired: a seed shares the phases' keys), with a 95%
-    bootstrap CI over those seeds."""
+    bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V` and
+    `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them."""
     by_seed: dict[tuple[str, str], dict[int, float]] = {}
     for c in cells:
         by_seed.setdefault((c.task, c.run), {})[c.seed] = float(c.summary["final_score"])
@@ -174,10 +175,10 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
     for task in tasks(cells):
         for run in variants:
             mine = by_seed.get((task, run), {})
-            for other in ("spot-mix", "spot-target"):
+            for other in ("spot-mix", "spot-target", f"spot-mix-{run}", f"spot-target-{run}"):
                 theirs = by_seed.get((task, other), {})
                 seeds = sorted(set(mine) & set(theirs))
-                if seeds:
+                if seeds and other in labels:
                     d = np.array([mine[k] - theirs[k] for k in seeds])
                     estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
                     rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})

@@ -151,6 +151,19 @@ def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     assert "hopper-50pct/spot-old/seed0" in (root / "paper" / "sensitivity" / "report.md").read_text().split("Left out")[1]
 
 
+def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change(results, tmp_path):
+    suite = tmp_path / "results" / "paper" / "table1"
+    shutil.copytree(results / "paper" / "sensitivity", suite)
+    for run, like in (("lam0.5", "bosa"), ("spot-mix-lam0.5", "spot-mix")):
+        shutil.copytree(suite / "hopper-50pct" / like, suite / "hopper-50pct" / run)
+    for request in (suite / "hopper-50pct" / "lam0.5").glob("seed*/request.json"):  # the fixture's bosa runs are BC
+        request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
+    rows = ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1")
+    pairs = [r["difference"] for r in rows if r["task"] == "hopper-50pct"]
+    assert pairs == ["BOSA − SPOT mix", "lam0.5 − SPOT mix", "lam0.5 − spot-mix-lam0.5"]
+    assert [r["mean [95% CI]"] for r in rows if r["task"] == "hopper-50pct"][1:] == [rows[0]["mean [95% CI]"]] * 2  # copies: the same scores
+
+
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
