@@ -99,8 +99,13 @@ def values(cells: list[Cell], key: str = "final_score") -> dict[tuple[str, str],
     return {k: np.array(v) for k, v in found.items()}
 
 
+def _number(v: float) -> str:
+    """One decimal; three significant digits past 10⁵ (a diverged critic's Q)."""
+    return f"{v:.3g}" if abs(v) >= 1e5 else f"{v:.1f}"
+
+
 def mean_std_n(x: np.ndarray | None) -> str:
-    return "-" if x is None or len(x) == 0 else f"{x.mean():.1f} ± {x.std():.1f} ({len(x)})"
+    return "-" if x is None or len(x) == 0 else f"{_number(x.mean())} ± {_number(x.std())} ({len(x)})"
 
 
 def table(cells: list[Cell], suite: str, key: str = "final_score") -> list[dict]:
