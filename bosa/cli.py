@@ -26,7 +26,7 @@ data_app = typer.Typer(help="Datasets: list, make, info, validate, convert.", no
 app.add_typer(data_app, name="data")
 zoo_app = typer.Typer(help="Behavior-policy zoo: train SAC per variant, export snapshots.", no_args_is_help=True)
 app.add_typer(zoo_app, name="zoo")
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 160)  # a log file gets whole table rows, not 80 columns
 
 
 @app.command("envs")
