@@ -183,7 +183,7 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
             for other in ("spot-mix", "spot-target", f"spot-mix-{run}", f"spot-target-{run}"):
                 theirs = by_seed.get((task, other), {})
                 seeds = sorted(set(mine) & set(theirs))
-                if seeds and other in labels:
+                if seeds:
                     d = np.array([mine[k] - theirs[k] for k in seeds])
                     estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
                     rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})

@@ -73,11 +73,15 @@ def _item(kind, name, count, unit, source, key) -> Item:
     return Item(kind, name, count, unit, source, *rates.lookup(key))
 
 
+def _fingerprint(rows: data.Dataset) -> str:
+    """The sha256 the engine records for `rows` (mixed first when they carry no domains)."""
+    return data.fingerprint(rows if rows.domain is not None else data.mix(rows))
+
+
 def published(algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozenset[str]:
     """The pre-training phases of a run on `rows` that the reuse store holds: the keys
     `bosa.engine.loop.train` chains, looked up as `reuse.fetch` does."""
-    rows = rows if rows.domain is not None else data.mix(rows)
-    key, found = reuse.first_key(data.fingerprint(rows), seed, train_cfg.chunk), set()
+    key, found = reuse.first_key(_fingerprint(rows), seed, train_cfg.chunk), set()
     for index, phase in enumerate(run_phases(algo, config, train_cfg)[:-1]):  # the last is "main"
         key = reuse.next_key(key, index, phase)
         if key is None or not reuse.published(key):
@@ -89,8 +93,7 @@ def published(algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozens
 def from_run(src: Path, algo, config, train_cfg, rows: data.Dataset, seed: int) -> frozenset[str]:
     """The pre-training phases `--phases-from src` supplies, as `bosa.engine.loop.train` finds
     them (a run that does not match is refused here, before any work)."""
-    rows = rows if rows.domain is not None else data.mix(rows)
-    record = {"data": {"sha256": data.fingerprint(rows)}}
+    record = {"data": {"sha256": _fingerprint(rows)}}
     return frozenset(phases_from_run(Path(src), algo, config, train_cfg, seed, record, run_phases(algo, config, train_cfg)))
 
 
