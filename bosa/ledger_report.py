@@ -167,14 +167,21 @@ def aggregates(cells: list[Cell], suite: str) -> tuple[list[dict], list[dict]]:
     return rows, poi
 
 
+def data_build(cell: Cell) -> tuple:
+    """What decides a dataset's arrays besides its seed: the machine's fields but its CPU's model
+    name (`bosa.zoo.provenance`). A dataset rebuilt elsewhere can differ, so two cells pair only
+    where their builds agree."""
+    return tuple(sorted((k, str(v)) for k, v in cell.summary.get("machine", {}).items() if k not in ("cpu", "python")))
+
+
 def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
     """Per task and BOSA run (a variant's too), its final score minus SPOT's on the mix and on the
-    target alone at the seeds both ran (paired: a seed shares the phases' keys), with a 95%
-    bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V` and
-    `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them."""
-    by_seed: dict[tuple[str, str], dict[int, float]] = {}
+    target alone at the seeds both ran on data of one build (paired: a seed shares the phases'
+    keys), with a 95% bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V`
+    and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them."""
+    by_seed: dict[tuple[str, str], dict[int, tuple[float, tuple]]] = {}
     for c in cells:
-        by_seed.setdefault((c.task, c.run), {})[c.seed] = float(c.summary["final_score"])
+        by_seed.setdefault((c.task, c.run), {})[c.seed] = (float(c.summary["final_score"]), data_build(c))
     labels, rows = columns(suite, cells), []
     variants = [run for run in labels if run == "bosa" or any(c.run == run and c.algo == "bosa" for c in cells)]
     for task in tasks(cells):
@@ -182,11 +189,14 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
             mine = by_seed.get((task, run), {})
             for other in ("spot-mix", "spot-target", f"spot-mix-{run}", f"spot-target-{run}"):
                 theirs = by_seed.get((task, other), {})
-                seeds = sorted(set(mine) & set(theirs))
+                both = sorted(set(mine) & set(theirs))
+                seeds = [k for k in both if mine[k][1] == theirs[k][1]]
                 if seeds:
-                    d = np.array([mine[k] - theirs[k] for k in seeds])
+                    d = np.array([mine[k][0] - theirs[k][0] for k in seeds])
                     estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
                     rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
+                if len(seeds) < len(both):
+                    rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": f"{len(both) - len(seeds)} unpaired", "mean [95% CI]": "data built on another machine"})
     return rows
 
 

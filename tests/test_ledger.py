@@ -164,6 +164,17 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change(results, tm
     assert [r["mean [95% CI]"] for r in rows if r["task"] == "hopper-50pct"][1:] == [rows[0]["mean [95% CI]"]] * 2  # copies: the same scores
 
 
+def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, tmp_path):
+    suite = tmp_path / "results" / "paper" / "table1"
+    shutil.copytree(results / "paper" / "sensitivity", suite)
+    summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
+    cell = json.loads(summary.read_text())
+    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": ["fma", "avx2", "avx512f"]}}))
+    rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
+    assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
+    assert rows[1]["mean [95% CI]"] == "data built on another machine"
+
+
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)
