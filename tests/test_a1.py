@@ -1,5 +1,8 @@
 """The A1 env: its spaces, reward and termination as documented, and the shifts on it."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -130,3 +133,11 @@ def test_normalized_score_waits_for_the_expert_reference_and_only_random_data_is
     assert collect.default_size("a1", "medium-expert") == 30_000 and collect.default_size("a1-joint", "medium-expert") == 2_000_000
     with pytest.raises(UserError, match="`bosa zoo train a1`, then `bosa zoo export a1`"):
         collect.load_named("a1-medium-expert")
+
+
+def test_the_action_space_walks_an_open_loop_trot_as_the_readme_says():
+    spec = importlib.util.spec_from_file_location("a1_trot", Path(__file__).parents[1] / "scripts" / "a1_trot.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    speed, steps, ret = script.episode(envs.make("a1"), lambda obs, t: script.trot(t, 0.6, 0.6, 2.5, 1), 250, 0)
+    assert steps == 250 and speed > 0.8 and ret / steps > 1.5  # standing earns about 0.84 a step
