@@ -190,13 +190,16 @@ def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
             for other in ("spot-mix", "spot-target", f"spot-mix-{run}", f"spot-target-{run}"):
                 theirs = by_seed.get((task, other), {})
                 both = sorted(set(mine) & set(theirs))
+                if not both:
+                    continue
                 seeds = [k for k in both if mine[k][1] == theirs[k][1]]
+                row = {"task": task, "difference": f"{labels[run]} − {labels[other]}"}
                 if seeds:
                     d = np.array([mine[k][0] - theirs[k][0] for k in seeds])
                     estimate = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
-                    rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
+                    rows.append({**row, "seeds": str(len(seeds)), "mean [95% CI]": _estimate(*estimate)})
                 if len(seeds) < len(both):
-                    rows.append({"task": task, "difference": f"{labels[run]} − {labels[other]}", "seeds": f"{len(both) - len(seeds)} unpaired", "mean [95% CI]": "data built on another machine"})
+                    rows.append({**row, "seeds": f"{len(both) - len(seeds)} unpaired", "mean [95% CI]": "data built on another machine"})
     return rows
 
 

@@ -48,7 +48,8 @@ def main():
     args = parser.parse_args()
     env = envs.make(args.variant)
     if args.policy:
-        policy = collect.BatchedPolicy(sac.load_snapshot(args.policy), 12, np.ones(12, np.float32), jax.random.PRNGKey(0), stochastic=False)
+        high = env.action_space.high.astype(np.float32)
+        policy = collect.BatchedPolicy(sac.load_snapshot(args.policy), len(high), high, jax.random.PRNGKey(0), stochastic=False)
         runs = np.array([episode(env, lambda o, t: np.asarray(policy(o[None].astype(np.float32)))[0], 1000, 10_000 + k) for k in range(3)])
         print(f"{args.policy}: v_x {runs[:, 0].mean():.2f} m/s, {runs[:, 1].mean():.0f} steps, return {runs[:, 2].mean():.0f}")
         return
