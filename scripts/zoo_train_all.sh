@@ -7,7 +7,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
-STEPS="${ZOO_STEPS:-500000}"
+STEPS="${ZOO_STEPS:-1000000}"
 CORE="${ZOO_CORE:-1}"
 VARIANTS="${ZOO_VARIANTS:-hopper hopper-mass walker2d walker2d-joint hopper-joint walker2d-mass halfcheetah halfcheetah-mass halfcheetah-joint}"
 for v in $VARIANTS; do
