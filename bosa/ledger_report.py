@@ -174,14 +174,15 @@ def data_build(cell: Cell) -> tuple:
     return tuple(sorted((k, str(v)) for k, v in cell.summary.get("machine", {}).items() if k not in ("cpu", "python")))
 
 
-def paired_differences(cells: list[Cell], suite: str) -> list[dict]:
-    """Per task and BOSA run (a variant's too), its final score minus SPOT's on the mix and on the
-    target alone at the seeds both ran on data of one build (paired: a seed shares the phases'
+def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") -> list[dict]:
+    """Per task and BOSA run (a variant's too), its `key` (the final score, or `last_k_mean`: one
+    evaluation's noise can move the final score by tens of points) minus SPOT's on the mix and on
+    the target alone at the seeds both ran on data of one build (paired: a seed shares the phases'
     keys), with a 95% bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V`
     and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them."""
     by_seed: dict[tuple[str, str], dict[int, tuple[float, tuple]]] = {}
     for c in cells:
-        by_seed.setdefault((c.task, c.run), {})[c.seed] = (float(c.summary["final_score"]), data_build(c))
+        by_seed.setdefault((c.task, c.run), {})[c.seed] = (float(c.summary[key]), data_build(c))
     labels, rows = columns(suite, cells), []
     variants = [run for run in labels if run == "bosa" or any(c.run == run and c.algo == "bosa" for c in cells)]
     for task in tasks(cells):
@@ -348,13 +349,15 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
     k = ", ".join(str(n) for n in sorted({int(c.summary["k"]) for c in cells}))
     final, last = table(cells, suite), table(cells, suite, "last_k_mean")
     runs, poi = aggregates(cells, suite)
-    diffs, q = paired_differences(cells, suite), q_levels(cells, suite)
+    diffs, diffs_last = paired_differences(cells, suite), paired_differences(cells, suite, "last_k_mean")
+    q = q_levels(cells, suite)
     ci = f"95% stratified bootstrap CIs ({REPS} replicates, seed {SEED})"
     parts = [
         (final, caption(cells, "Final score")), (last, caption(cells, f"Mean of the last {k} evaluations")),
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
         *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
+        *([(diffs_last, f"The same differences of the mean of the last {k} evaluations.")] if diffs else []),
         *([(q, "The critic's last logged mean Q: on its batch, or on the target rows and the source rows whose TD term BOSA's filter keeps or cuts, with the share of source rows it keeps.")] if q else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]

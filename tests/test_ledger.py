@@ -202,6 +202,9 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     assert [(r["task"], r["difference"], r["seeds"]) for r in rows] == [(t, "BOSA − SPOT mix", "2") for t in TASKS]
     d = np.array([summary("hopper-50pct", "bosa", s)["final_score"] - summary("hopper-50pct", "spot-mix", s)["final_score"] for s in (0, 1)])
     assert rows[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "BOSA − SPOT mix" in (root / "paper" / "table1" / "report.md").read_text()
+    last = ledger_report.paired_differences(ledger_report.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1", "last_k_mean")
+    d = np.array([summary("hopper-50pct", "bosa", s)["last_k_mean"] - summary("hopper-50pct", "spot-mix", s)["last_k_mean"] for s in (0, 1)])
+    assert last[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "The same differences of the mean of the last" in (root / "paper" / "table1" / "report.md").read_text()
     q = np.array([summary("hopper-50pct", "spot-mix", s)["last_metrics"]["q"] for s in (0, 1)])
     assert f"| hopper-50pct | SPOT mix | {q.mean():.1f} ± {q.std():.1f} (2) | - | - | - | - |" in (root / "paper" / "table1" / "report.md").read_text()
     figures = {"sensitivity": ["sensitivity-fraction.png"], "ablations": ["ablations.png"], "table1": [], "quadruped": ["quadruped.png"]}
