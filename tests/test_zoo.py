@@ -189,7 +189,18 @@ def test_collection_does_not_depend_on_worker_processes():
     for k, v in one["arrays"].items():
         np.testing.assert_array_equal(v, two["arrays"][k])
     ends = one["arrays"]["terminals"] | one["arrays"]["timeouts"]
-    assert ends[-1] and len(one["episode_returns"]) >= ends.sum() - 1
+    assert ends[-1] and len(one["episode_returns"]) == ends.sum()
+
+
+def test_episode_returns_are_those_of_the_kept_rows():
+    """halfcheetah's envs all end at the time limit together: the step that crosses `size` ends
+    episodes that the cut leaves out, and the card's counts must not include them."""
+    got = collect.collect("halfcheetah", None, 5000, seed=0, n_envs=2, workers=1)
+    ends = got["arrays"]["terminals"] | got["arrays"]["timeouts"]
+    bounds = np.concatenate([[0], np.flatnonzero(ends) + 1])
+    kept = [got["arrays"]["rewards"][a:b].sum() for a, b in zip(bounds[:-1], bounds[1:])]
+    assert ends.sum() == 5 and len(got["episode_returns"]) == 5  # 3 steps of 2 envs end 6 episodes
+    np.testing.assert_allclose(got["episode_returns"], kept, rtol=1e-5)
 
 
 def test_one_trainer_per_run_folder(tmp_path):

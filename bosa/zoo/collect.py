@@ -237,8 +237,9 @@ def default_workers(size: int) -> int:
 def collect(
     variant: str, params, size: int, seed: int, segment: int = 0, n_envs: int | None = None, workers: int | None = None, progress=None
 ) -> dict:
-    """`size` transitions from `params` (None: uniform random actions), whole episodes but the last;
-    `progress(transitions, episodes)` hears of every finished episode.
+    """`size` transitions from `params` (None: uniform random actions), whole episodes but the last,
+    and the returns of those episodes (the last one's up to the cut); `progress(transitions,
+    episodes)` hears of every finished episode.
 
     Env i of segment j is reset with a seed from SeedSequence([seed, j, i]) (never the evaluation
     seeds), actions are sampled with a JAX key from the same sequence, so the arrays depend only on
@@ -291,7 +292,13 @@ def collect(
     arrays = {k: np.concatenate([p[k] for p in done_parts])[:size] for k in FIELDS}
     if not arrays["terminals"][-1]:
         arrays["timeouts"][-1] = True  # the cut ends a trajectory: a boundary, like D4RL's files
-    return {"arrays": arrays, "episode_returns": returns}
+    kept, start = [], 0  # envs that end an episode in the step that crosses `size` overshoot it
+    for part in done_parts:
+        if start >= size:
+            break
+        kept.append(float(part["rewards"][: size - start].sum()))
+        start += len(part["rewards"])
+    return {"arrays": arrays, "episode_returns": kept}
 
 
 def _returns_summary(returns) -> dict:
