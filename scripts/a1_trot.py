@@ -4,10 +4,13 @@ Diagonal leg pairs (FR+RL, FL+RR) swing in antiphase: thigh offset A·sin(2πft 
 offset B·sin(2πft + φ + π/2), in the env's action units (0.5 rad each). Prints the five
 fastest of a small grid over (A, B, f, the calf's sign): forward speed, steps survived of 250,
 return. With `--policy FILE.npz`, the forward speed of a zoo snapshot over 3 deterministic
-episodes instead, to compare what SAC learned with what the action space allows.
+episodes instead, to compare what SAC learned with what the action space allows. With
+`--explore`, how many steps the A1 stays up under SAC's exploration (uniform actions as in its
+start steps, Gaussian noise) with and without a low-pass filter on the actions.
 
     python scripts/a1_trot.py
     python scripts/a1_trot.py --policy ~/.cache/bosa/zoo-runs/a1/snapshots/step0390000.npz
+    python scripts/a1_trot.py --explore
 """
 
 import argparse
@@ -41,12 +44,38 @@ def episode(env, act, steps: int, seed: int) -> tuple[float, int, float]:
     return (u.data.qpos[0] - x0) / (n * u.dt), n, ret
 
 
+def filtered(noise, beta: float, rng):
+    """An episode's actions a_t = β a_{t-1} + (1 - β) ε_t, a_0 = 0: a low-pass filter on noise."""
+    prev = np.zeros(12)
+
+    def act(obs, t):
+        prev[:] = beta * prev + (1 - beta) * noise(rng)
+        return prev.copy()
+
+    return act
+
+
+def explore(env, episodes: int = 20):
+    """Mean steps up (of 1000) and distance moved under SAC-like exploration noise, filtered or not."""
+    noises = {"uniform": lambda rng: rng.uniform(-1, 1, 12), "gauss 0.3": lambda rng: np.clip(rng.normal(0, 0.3, 12), -1, 1)}
+    for name, noise in noises.items():
+        for beta in (0.0, 0.8, 0.9):
+            rng = np.random.default_rng(0)
+            runs = np.array([episode(env, filtered(noise, beta, rng), 1000, ep) for ep in range(episodes)])
+            steps, moved = runs[:, 1], np.abs(runs[:, 0]) * runs[:, 1] * env.unwrapped.dt
+            print(f"{name:9s} β {beta}: up {steps.mean():6.1f} steps (min {steps.min():.0f}), moved {moved.mean():.2f} m")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", help="a zoo snapshot (.npz) to measure instead of the trot")
     parser.add_argument("--variant", default="a1")
+    parser.add_argument("--explore", action="store_true", help="steps survived under exploration noise, low-pass filtered or not")
     args = parser.parse_args()
     env = envs.make(args.variant)
+    if args.explore:
+        explore(env)
+        return
     if args.policy:
         high = env.action_space.high.astype(np.float32)
         policy = collect.BatchedPolicy(sac.load_snapshot(args.policy), len(high), high, jax.random.PRNGKey(0), stochastic=False)
