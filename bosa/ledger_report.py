@@ -357,7 +357,7 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
         (runs, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
         *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
-        *([(diffs_last, f"The same differences of the mean of the last {k} evaluations.")] if diffs else []),
+        *([(diffs_last, f"The same differences of the mean of the last {k} evaluations.")] if diffs_last else []),
         *([(q, "The critic's last logged mean Q: on its batch, or on the target rows and the source rows whose TD term BOSA's filter keeps or cuts, with the share of source rows it keeps.")] if q else []),
     ]  # fmt: skip
     figures = [*curves(cells, folder, suite), *FIGURES.get(suite, lambda *_: [])(cells, folder)]

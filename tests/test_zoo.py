@@ -197,10 +197,8 @@ def test_episode_returns_are_those_of_the_kept_rows():
     episodes that the cut leaves out, and the card's counts must not include them."""
     got = collect.collect("halfcheetah", None, 5000, seed=0, n_envs=2, workers=1)
     ends = got["arrays"]["terminals"] | got["arrays"]["timeouts"]
-    bounds = np.concatenate([[0], np.flatnonzero(ends) + 1])
-    kept = [got["arrays"]["rewards"][a:b].sum() for a, b in zip(bounds[:-1], bounds[1:])]
     assert ends.sum() == 5 and len(got["episode_returns"]) == 5  # 3 steps of 2 envs end 6 episodes
-    np.testing.assert_allclose(got["episode_returns"], kept, rtol=1e-5)
+    np.testing.assert_allclose(got["episode_returns"], got["arrays"]["rewards"].reshape(5, 1000).sum(1), rtol=1e-5)
 
 
 def test_one_trainer_per_run_folder(tmp_path):

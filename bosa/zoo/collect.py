@@ -292,13 +292,8 @@ def collect(
     arrays = {k: np.concatenate([p[k] for p in done_parts])[:size] for k in FIELDS}
     if not arrays["terminals"][-1]:
         arrays["timeouts"][-1] = True  # the cut ends a trajectory: a boundary, like D4RL's files
-    kept, start = [], 0  # envs that end an episode in the step that crosses `size` overshoot it
-    for part in done_parts:
-        if start >= size:
-            break
-        kept.append(float(part["rewards"][: size - start].sum()))
-        start += len(part["rewards"])
-    return {"arrays": arrays, "episode_returns": kept}
+    # from the kept rows: envs that end an episode in the step that crosses `size` overshoot it
+    return {"arrays": arrays, "episode_returns": Dataset(**arrays).episode_returns().tolist()}
 
 
 def _returns_summary(returns) -> dict:
