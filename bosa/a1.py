@@ -4,14 +4,18 @@ The model is MuJoCo Menagerie's A1 (``bosa/assets/unitree_a1``), compiled withou
 meshes and texture, which are not shipped: every collision geom is a primitive, so the physics
 is the same. Its 12 position actuators (kp 100) track joint targets.
 
-* Action ``a`` in [-1, 1]^12: joint targets ``clip(home + ACTION_SCALE * a, ctrlrange)``,
-  offsets (in rad) around the ``home`` keyframe's standing pose, clipped to each joint's
-  ctrlrange. Control runs at 50 Hz (``FRAME_SKIP`` physics steps of 2 ms).
+* Action ``a`` in [-1, 1]^12, low-pass filtered: ``b_t = ACTION_FILTER * b_{t-1} +
+  (1 - ACTION_FILTER) * a_t`` with ``b = 0`` at reset, and the joint targets are
+  ``clip(home + ACTION_SCALE * b_t, ctrlrange)``, offsets (in rad) around the ``home``
+  keyframe's standing pose, clipped to each joint's ctrlrange. Control runs at 50 Hz
+  (``FRAME_SKIP`` physics steps of 2 ms). The filter keeps an off-policy learner's exploration
+  noise from toppling the robot in its first steps; an open-loop trot still walks through it.
+  It also smooths the ``a1-joint`` noise, which is added to ``a`` before the filter.
 * Observation (46 dims, `OBS_LAYOUT`): trunk height, gravity direction in the trunk frame,
   trunk linear and angular velocity in the trunk frame, the 12 joint positions and
-  velocities, the previous action (as the env received it, so with any joint noise). The
-  height is there because termination depends on it.
-* Reward: ``v_x + ALIVE_BONUS - CTRL_COST * |a|^2 - DRIFT_COST * v_y^2`` (`REWARD`), with
+  velocities, and the filtered action ``b_t``, the filter's state (with any joint noise), so
+  the observation stays Markov. The height is there because termination depends on it.
+* Reward: ``v_x + ALIVE_BONUS - CTRL_COST * |b_t|^2 - DRIFT_COST * v_y^2`` (`REWARD`), with
   ``v_x, v_y`` the trunk's world-frame velocity over the step (displacement / dt).
 * Termination when the trunk falls: height below ``MIN_HEIGHT`` or tilt beyond
   ``MAX_TILT_DEG`` from upright. Episodes are cut at 1000 steps (TimeLimit, at registration).
@@ -30,6 +34,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 SCENE = Path(__file__).parent / "assets" / "unitree_a1" / "scene.xml"
 FRAME_SKIP = 10
 ACTION_SCALE = 0.5
+ACTION_FILTER = 0.8
 ALIVE_BONUS = 1.0
 CTRL_COST = 0.05
 DRIFT_COST = 1.0
@@ -37,7 +42,8 @@ MIN_HEIGHT = 0.15
 MAX_TILT_DEG = 60.0
 RESET_NOISE = 0.05
 REWARD = (
-    f"v_x + {ALIVE_BONUS:g} - {CTRL_COST:g}·|a|² - {DRIFT_COST:g}·v_y²; "
+    f"v_x + {ALIVE_BONUS:g} - {CTRL_COST:g}·|b|² - {DRIFT_COST:g}·v_y², b = {ACTION_FILTER:g}·b + {1 - ACTION_FILTER:.1f}·a "
+    "(the low-pass filtered action); "
     f"ends if trunk z < {MIN_HEIGHT:g} m or tilt > {MAX_TILT_DEG:g}°"
 )
 OBS_LAYOUT = {  # name -> slice of the observation
@@ -47,7 +53,7 @@ OBS_LAYOUT = {  # name -> slice of the observation
     "angvel": slice(7, 10),
     "qpos": slice(10, 22),
     "qvel": slice(22, 34),
-    "prev_action": slice(34, 46),
+    "filtered_action": slice(34, 46),
 }
 
 
@@ -70,11 +76,11 @@ class A1Env(MujocoEnv):
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 50}
 
     def __init__(self, **kwargs):
-        obs_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUT["prev_action"].stop,), np.float64)
+        obs_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUT["filtered_action"].stop,), np.float64)
         super().__init__(str(SCENE), FRAME_SKIP, obs_space, **kwargs)
         home = self.model.key("home")
         self.home_qpos, self.home_ctrl = home.qpos.copy(), home.ctrl.copy()
-        self.prev_action = np.zeros(self.model.nu)
+        self.filtered_action = np.zeros(self.model.nu)
 
     def _initialize_simulation(self):
         model = compile_model()
@@ -90,12 +96,12 @@ class A1Env(MujocoEnv):
         lo, hi = self.model.actuator_ctrlrange.T
         return np.clip(self.home_ctrl + ACTION_SCALE * action, lo, hi)
 
-    def reward_terms(self, xy_before, action) -> dict:
+    def reward_terms(self, xy_before, filtered_action) -> dict:
         vx, vy = (self.data.qpos[:2] - xy_before) / self.dt
         return {
             "forward": vx,
             "alive": ALIVE_BONUS,
-            "ctrl_cost": CTRL_COST * float(np.sum(np.square(action))),
+            "ctrl_cost": CTRL_COST * float(np.sum(np.square(filtered_action))),
             "drift_cost": DRIFT_COST * vy**2,
         }
 
@@ -106,9 +112,9 @@ class A1Env(MujocoEnv):
     def step(self, action):
         action = np.asarray(action, np.float64)
         xy_before = self.data.qpos[:2].copy()
-        self.do_simulation(self.ctrl(action), self.frame_skip)
-        self.prev_action = action.copy()
-        terms = self.reward_terms(xy_before, action)
+        self.filtered_action = ACTION_FILTER * self.filtered_action + (1 - ACTION_FILTER) * action
+        self.do_simulation(self.ctrl(self.filtered_action), self.frame_skip)
+        terms = self.reward_terms(xy_before, self.filtered_action)
         reward = terms["forward"] + terms["alive"] - terms["ctrl_cost"] - terms["drift_cost"]
         return self._get_obs(), reward, self.fallen(), False, terms
 
@@ -122,7 +128,7 @@ class A1Env(MujocoEnv):
             qvel[3:6],  # and its angular velocity in the body frame
             self.data.qpos[7:],
             qvel[6:],
-            self.prev_action,
+            self.filtered_action,
         ])
 
     def reset_model(self):
@@ -131,5 +137,5 @@ class A1Env(MujocoEnv):
         qvel += self.np_random.uniform(-RESET_NOISE, RESET_NOISE, self.model.nv)
         self.set_state(qpos, qvel)
         self.data.ctrl[:] = self.home_ctrl
-        self.prev_action = np.zeros(self.model.nu)
+        self.filtered_action = np.zeros(self.model.nu)
         return self._get_obs()

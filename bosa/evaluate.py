@@ -17,7 +17,7 @@ REF_RETURNS = {
     "halfcheetah": (-280.178953, 12135.0),
     "walker2d": (1.629008, 4592.3),
     "ant": (-325.6, 3879.7),
-    "a1": (43.092447, None),  # expert: pending (the A1 zoo)
+    "a1": (762.342503, None),  # expert: pending (the A1 zoo)
 }
 EVAL_SEED_OFFSET = 10_000  # evaluation seeds are disjoint from training seeds
 

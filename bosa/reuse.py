@@ -10,9 +10,9 @@ differs (the run's `result.json` lists the reused phases).
 
 The key hashes the bosa code on a phase's compute path (its syntax tree: comments, docstrings and
 layout are left out), the JAX version and backend, so a change to that code or another device
-starts afresh. That path is every module but the drivers
-(`OUTSIDE_CODE_HASH`) and the algorithm modules, plus the algorithm modules that define the
-phase's functions (`phase_modules`): editing IQL or BOSA's losses (`bosa.py`) leaves BOSA's
+starts afresh. That path is every module but the drivers and the A1 env, which reaches a phase
+only through the rows (`OUTSIDE_CODE_HASH`), and the algorithm modules, plus the algorithm
+modules that define the phase's functions (`phase_modules`): editing IQL or BOSA's losses (`bosa.py`) leaves BOSA's
 published ensemble valid, editing its filter (`transition_filter.py`) invalidates that transition
 phase but not the behavior CVAE (built in `common.py`).
 Entries live in `$BOSA_DATA/pretrained/KEY/` (or `$BOSA_REUSE_DIR`); deleting them is always safe.
@@ -54,7 +54,7 @@ def root() -> Path:
 OUTSIDE_CODE_HASH = (
     "cli.py", "train.py", "report.py", "ledger.py", "ledger_report.py", "sweep.py", "bench.py", "demo.py",
     "render.py", "progress.py", "rates.py", "engine/plan.py", "runlock.py", "evaluate.py", "errors.py",
-    "zoo/", "data/__init__.py", "data/formats.py", "data/validate.py", "data/augment.py",
+    "zoo/", "data/__init__.py", "data/formats.py", "data/validate.py", "data/augment.py", "a1.py",
 )  # fmt: skip
 
 

@@ -29,10 +29,25 @@ def test_spaces_and_observation_layout():
     np.testing.assert_array_equal(part["qpos"], u.data.qpos[7:])
     np.testing.assert_allclose(part["qpos"], u.home_qpos[7:], atol=a1.RESET_NOISE)
     np.testing.assert_array_equal(part["qvel"], u.data.qvel[6:])
-    np.testing.assert_array_equal(part["prev_action"], 0)
+    np.testing.assert_array_equal(part["filtered_action"], 0)
     action = np.linspace(-1, 1, 12)
     obs = env.step(action)[0]
-    np.testing.assert_array_equal(obs[a1.OBS_LAYOUT["prev_action"]], action)
+    np.testing.assert_allclose(obs[a1.OBS_LAYOUT["filtered_action"]], (1 - a1.ACTION_FILTER) * action)
+
+
+def test_the_joints_track_the_low_pass_filtered_action():
+    env, _ = reset()
+    u = env.unwrapped
+    action, filtered = np.full(12, 0.4), np.zeros(12)
+    for n in range(1, 6):
+        obs = env.step(action)[0]
+        filtered = a1.ACTION_FILTER * filtered + (1 - a1.ACTION_FILTER) * action
+        np.testing.assert_allclose(filtered, (1 - a1.ACTION_FILTER**n) * action)
+        np.testing.assert_allclose(obs[a1.OBS_LAYOUT["filtered_action"]], filtered)
+        np.testing.assert_allclose(u.data.ctrl, u.ctrl(filtered))
+    env.step(-action)
+    assert np.all(u.data.ctrl < u.ctrl(filtered))  # a reversed action moves the targets back, part of the way
+    assert np.all(u.data.ctrl > u.ctrl(-action))
 
 
 def test_action_is_a_clipped_offset_around_home():
@@ -50,11 +65,12 @@ def test_reward_is_the_sum_of_its_documented_parts():
     xy = u.data.qpos[:2].copy()
     _, reward, terminated, _, info = env.step(action)
     vx, vy = (u.data.qpos[:2] - xy) / u.dt
+    squared = 12 * ((1 - a1.ACTION_FILTER) * 0.3) ** 2  # |b|^2 of the filtered action
     assert u.dt == pytest.approx(0.02)
     assert info["forward"] == pytest.approx(vx)
-    assert info["ctrl_cost"] == pytest.approx(a1.CTRL_COST * 12 * 0.09)
+    assert info["ctrl_cost"] == pytest.approx(a1.CTRL_COST * squared)
     assert info["drift_cost"] == pytest.approx(a1.DRIFT_COST * vy**2)
-    assert reward == pytest.approx(vx + a1.ALIVE_BONUS - a1.CTRL_COST * 12 * 0.09 - a1.DRIFT_COST * vy**2)
+    assert reward == pytest.approx(vx + a1.ALIVE_BONUS - a1.CTRL_COST * squared - a1.DRIFT_COST * vy**2)
     assert not terminated
 
 
@@ -139,5 +155,5 @@ def test_the_action_space_walks_an_open_loop_trot_as_the_readme_says():
     spec = importlib.util.spec_from_file_location("a1_trot", Path(__file__).parents[1] / "scripts" / "a1_trot.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    speed, steps, ret = script.episode(envs.make("a1"), lambda obs, t: script.trot(t, 0.6, 0.6, 2.5, 1), 250, 0)
-    assert steps == 250 and speed > 0.8 and ret / steps > 1.5  # standing earns about 0.84 a step
+    speed, steps, ret = script.episode(envs.make("a1"), lambda obs, t: script.trot(t, 1.0, 1.0, 2.5, 1), 250, 0)
+    assert steps == 250 and speed > 0.8 and ret / steps > 1.5  # standing still earns at most 1 a step

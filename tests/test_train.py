@@ -249,7 +249,7 @@ def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
     assert reuse.phase_modules(mabe_prior) == ("algos/dynamics.py", "algos/mabe.py", "algos/model_based.py", "algos/sac_core.py")  # and what mabe imports
     keys = lambda: (reuse.code_hash(package), reuse.code_hash(package, reuse.phase_modules(transition)))
     before = keys()
-    for rel in ("cli.py", "report.py", "ledger.py", "engine/plan.py", "zoo/collect.py", "algos/iql.py"):  # drivers, other algorithms
+    for rel in ("cli.py", "report.py", "ledger.py", "engine/plan.py", "zoo/collect.py", "a1.py", "algos/iql.py"):  # drivers, the A1 env, other algorithms
         edit(rel)
     assert keys() == before
     source = (package / "algos/transition_filter.py").read_text()  # documentation of the hashed code
