@@ -12,9 +12,9 @@ The key hashes the bosa code on a phase's compute path (its syntax tree: comment
 layout are left out), the JAX version and backend, so a change to that code or another device
 starts afresh. That path is every module but the drivers and the A1 env, which reaches a phase
 only through the rows (`OUTSIDE_CODE_HASH`), and the algorithm modules, plus the algorithm
-modules that define the phase's functions (`phase_modules`): editing IQL or BOSA's losses (`bosa.py`) leaves BOSA's
-published ensemble valid, editing its filter (`transition_filter.py`) invalidates that transition
-phase but not the behavior CVAE (built in `common.py`).
+modules that define the phase's functions (`phase_modules`): editing IQL or BOSA's losses
+(`bosa.py`) leaves BOSA's published ensemble valid, editing its filter (`transition_filter.py`)
+invalidates that transition phase but not the behavior CVAE (built in `common.py`).
 Entries live in `$BOSA_DATA/pretrained/KEY/` (or `$BOSA_REUSE_DIR`); deleting them is always safe.
 """
 

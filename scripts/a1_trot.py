@@ -53,14 +53,16 @@ def explore(env, episodes: int = 20):
         "gauss 0.3": lambda rng: np.clip(rng.normal(0, 0.3, 12), -1, 1),
         "gauss 0.5": lambda rng: np.clip(rng.normal(0, 0.5, 12), -1, 1),
     }
-    default = a1.ACTION_FILTER
-    for name, noise in noises.items():
-        for beta in (0.0, 0.5, 0.7, 0.8, 0.9):
-            a1.ACTION_FILTER, rng = beta, np.random.default_rng(0)
-            runs = np.array([episode(env, lambda obs, t: noise(rng), 1000, ep) for ep in range(episodes)])
-            steps, moved = runs[:, 1], np.abs(runs[:, 0]) * runs[:, 1] * env.unwrapped.dt
-            print(f"{name:9s} filter {beta}: up {steps.mean():6.1f} steps (min {steps.min():.0f}), moved {moved.mean():.2f} m")
-    a1.ACTION_FILTER = default
+    default = a1.ACTION_FILTER  # the env reads it at every step
+    try:
+        for name, noise in noises.items():
+            for beta in (0.0, 0.5, 0.7, 0.8, 0.9):
+                a1.ACTION_FILTER, rng = beta, np.random.default_rng(0)
+                runs = np.array([episode(env, lambda obs, t: noise(rng), 1000, ep) for ep in range(episodes)])
+                steps, moved = runs[:, 1], np.abs(runs[:, 0]) * runs[:, 1] * env.unwrapped.dt
+                print(f"{name:9s} filter {beta}: up {steps.mean():6.1f} steps (min {steps.min():.0f}), moved {moved.mean():.2f} m")
+    finally:
+        a1.ACTION_FILTER = default
 
 
 def main():

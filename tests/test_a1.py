@@ -38,11 +38,10 @@ def test_spaces_and_observation_layout():
 def test_the_joints_track_the_low_pass_filtered_action():
     env, _ = reset()
     u = env.unwrapped
-    action, filtered = np.full(12, 0.4), np.zeros(12)
+    action = np.full(12, 0.4)
     for n in range(1, 6):
         obs = env.step(action)[0]
-        filtered = a1.ACTION_FILTER * filtered + (1 - a1.ACTION_FILTER) * action
-        np.testing.assert_allclose(filtered, (1 - a1.ACTION_FILTER**n) * action)
+        filtered = (1 - a1.ACTION_FILTER**n) * action  # b_n of b_t = β b_{t-1} + (1 - β) a, b_0 = 0
         np.testing.assert_allclose(obs[a1.OBS_LAYOUT["filtered_action"]], filtered)
         np.testing.assert_allclose(u.data.ctrl, u.ctrl(filtered))
     env.step(-action)

@@ -269,7 +269,6 @@ def collect(
     length = np.zeros(n_envs, np.int64)
     obs = vec.first_obs
     done_parts: list[dict] = []
-    returns: list[float] = []
     total = 0
     try:
         while total < size:
@@ -281,11 +280,10 @@ def collect(
             for i in np.flatnonzero(term | trunc):
                 t = length[i]
                 done_parts.append({k: v[i, :t].copy() for k, v in ep.items()})
-                returns.append(float(ep["rewards"][i, :t].sum()))
                 total += t
                 length[i] = 0
                 if progress is not None:
-                    progress(min(total, size), len(returns))
+                    progress(min(total, size), len(done_parts))
             obs = after
     finally:
         vec.close()
