@@ -58,6 +58,7 @@ def zoo_train_cmd(
     steps: int = typer.Option(1_000_000, help="env steps (= SAC updates)"),
     resume: bool = typer.Option(False, help="continue the run in the output folder"),
     seed: int = typer.Option(0),
+    target_entropy: float = typer.Option(None, help="the temperature's target entropy (default -dim(A))"),
     out: str = typer.Option(None, help="run folder (default $BOSA_DATA/zoo-runs/VARIANT)"),
 ):
     """Train SAC in VARIANT; checkpoints, snapshots with eval returns, curve.png."""
@@ -68,7 +69,7 @@ def zoo_train_cmd(
     summary = sac.train(
         variant,
         steps,
-        sac.Config(seed=seed),
+        sac.Config(seed=seed, target_entropy=target_entropy),
         out=out,
         resume=resume,
         progress=True,  # a bar in a terminal, plain lines in a log

@@ -8,6 +8,7 @@ import sys
 import mujoco
 import numpy as np
 import pytest
+from flax import serialization
 
 from bosa import runlock
 from bosa.errors import UserError
@@ -49,12 +50,29 @@ def test_resume_reaches_same_params(tmp_path):
     sac.train("hopper-joint", 1000, cfg, out=tmp_path / "b", progress=False, log=quiet)
     with pytest.raises(UserError, match="--resume"):
         sac.train("hopper-joint", 1500, cfg, out=tmp_path / "b", progress=False, log=quiet)
+    state_path = tmp_path / "b/state.msgpack"  # a run whose config lacks a later field resumes with its default
+    raw = serialization.msgpack_restore(state_path.read_bytes())
+    meta = json.loads(raw["meta"])
+    del meta["config"]["target_entropy"]
+    state_path.write_bytes(serialization.msgpack_serialize({**raw, "meta": json.dumps(meta)}))
     sac.train("hopper-joint", 1500, cfg, out=tmp_path / "b", resume=True, progress=False, log=quiet)
     a = np.load(tmp_path / "a/snapshots/step0001500.npz")
     b = np.load(tmp_path / "b/snapshots/step0001500.npz")
     assert a.files == b.files
     for k in a.files:
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_target_entropy_steers_the_temperature(tmp_path):
+    """Above what a 3-dim squashed Gaussian can reach (3·log 2), the temperature rises; at -dim(A) it falls."""
+    quiet = lambda m: None
+    alphas = {}
+    for target in (None, 6.0):
+        cfg = sac.Config(hidden=16, batch=32, start_steps=500, chunk=500, snapshot_every=500,
+                         checkpoint_every=500, target_entropy=target)
+        sac.train("hopper", 1500, cfg, out=tmp_path / str(target), progress=False, log=quiet)
+        alphas[target] = sac.load_curve(tmp_path / str(target))[-1]["metrics"]["alpha"]
+    assert alphas[None] < 1.0 < alphas[6.0]  # log α starts at 0
 
 
 def test_manifest_lists_hashes_and_returns(zoo_env):

@@ -53,6 +53,7 @@ class Config:
     checkpoint_every: int = 20_000  # full resumable checkpoint (multiple of snapshot_every)
     eval_episodes: int = 10
     seed: int = 0
+    target_entropy: float | None = None  # the temperature's target; None: -dim(A), SAC's usual choice
 
 
 def data_root() -> Path:
@@ -161,7 +162,7 @@ class SAC:
         self.actor = Actor(act_dim, config.hidden)
         self.critic = TwinQ(config.hidden)
         self.opt = optax.adam(config.lr)
-        self.target_entropy = sac_core.target_entropy(float(act_dim))
+        self.target_entropy = sac_core.target_entropy(float(act_dim), config.target_entropy)
 
     def init(self, key) -> SACState:
         ka, kc, key = jax.random.split(key, 3)
@@ -403,7 +404,8 @@ def _train(variant: str, steps: int, cfg: Config, out: Path, resume: bool, progr
     state_path = out / "state.msgpack"
     if resume and state_path.exists():
         state, meta = checkpoint.load(state_path, state)
-        if meta["variant"] != variant or meta["config"] != dataclasses.asdict(cfg):
+        written = {**dataclasses.asdict(Config()), **meta["config"]}  # a field the run lacks had its default
+        if meta["variant"] != variant or written != dataclasses.asdict(cfg):
             raise UserError(f"{state_path} was written for another variant or config; use another --out")
         done_steps = meta["env_steps"]
         steps = max(steps, -(-meta["steps"] // cfg.chunk) * cfg.chunk)
