@@ -307,7 +307,7 @@ def sweep_cmd(
     # SIGTERM (kill, pkill) unwinds like Ctrl-C, so the sweep stops the runs it started
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed), tier, ledger, next_, tuple(task))
-    if out.exists():  # a sweep whose runs were all in the ledger trained nothing here
+    if any(out.rglob("config.json")):  # a sweep whose runs were all in the ledger trained nothing here
         _print_report(*report.write(out))
 
 

@@ -286,13 +286,14 @@ def test_a_request_another_suite_holds_is_copied_not_trained(results, data_file,
     shutil.copytree(results, root)
     spec = _spec(tmp_path, data_file, suite="development")
     assert {r.status() for r in sweep.load(spec, ledger_root=root)[1]} == {"copy"}
+    (tmp_path / "out" / "hopper-50pct" / "bosa").mkdir(parents=True)  # a sweep beside this one has started a run
     proc = subprocess.run(
         [sys.executable, "-m", "bosa.cli", "sweep", str(spec), "--ledger", str(root)],
         capture_output=True, text=True, check=True, env={**os.environ, "COLUMNS": "1000"},
     )  # fmt: skip
     lines = proc.stdout.splitlines()
     assert sum(line.startswith("copy ") for line in lines) == 8 and any("0 to train" in line for line in lines)
-    assert not (tmp_path / "out").exists()  # nothing trained
+    assert not any((tmp_path / "out").rglob("config.json"))  # nothing trained, and no report of nothing
     folder = root / "paper" / "table3" / "hopper-50pct" / "bosa"  # `bosa train --ledger` copies as well
     got = train.run("bc", str(data_file), 0.5, seed=1, out=tmp_path / "run", sets=SETS, progress=False, ledger=folder)
     assert got == folder / "seed1" and not (tmp_path / "run").exists()
