@@ -1,5 +1,6 @@
 """Where BOSA's one-time filter cuts a source dataset: pass rates, terminal rows (the target's
-too), and how near the source's falls (trajectories that end in a terminal) its cuts lie.
+too), how near the source's falls (trajectories that end in a terminal) its cuts lie, and how
+many kept source rows bootstrap from a next state whose own row is cut (so no TD term fits Q there).
 Source rows follow the target rows in D_mix (`bosa.data.mix`), so the run's
 `columns-transition.npz` lines up with the source dataset after `n_target` rows.
   python scripts/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
@@ -35,3 +36,7 @@ for lo, hi in ((0, 0), (1, 5), (6, 20), (21, 50), (51, 200), (201, len(cut))):
     print(f"rows {lo}-{hi if hi < len(cut) else 'more'} steps before a fall: {m.sum():7d}, {cut[m].mean():.1%} cut")
 print(f"rows of trajectories that time out or are cut off: {(~falls).sum()}, {cut[~falls].mean():.1%} cut; cut rows within 20 steps "
       f"of a fall: {(cut & falls & (to_fall <= 20)).sum() / cut.sum():.0%}")
+not_last = np.ones(len(cut), bool)
+not_last[[b - 1 for _, b in src.episode_bounds()]] = False
+kept = ~cut & not_last
+print(f"kept source rows with a next row: {kept.sum()}, whose next row is cut: {cut[np.flatnonzero(kept) + 1].mean():.1%}")
