@@ -74,9 +74,10 @@ def _stale_note(cells: list[Path], root: Path) -> str:
     return f"Left out, trained on zoo policies exported again since or at a tier changed since (the next sweep trains them again): {names}.\n"
 
 
-def _natural(name: str) -> list:
-    """Sort key that puts hopper-5pct before hopper-10pct."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+def _natural(name: str) -> tuple:
+    """Sort key that puts hopper-5pct before hopper-10pct; names whose numbers tie (0p01, 0p1) fall
+    back to the text, so the order never depends on the order the cells were read in."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)], name
 
 
 def columns(suite: str, cells: list[Cell]) -> dict[str, str]:

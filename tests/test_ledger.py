@@ -169,7 +169,8 @@ def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, t
     shutil.copytree(results / "paper" / "sensitivity", suite)
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
-    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": ["fma", "avx2", "avx512f"]}}))
+    other_isa = ["fma", "avx2"] if "avx512f" in cell["machine"]["isa"] else ["fma", "avx2", "avx512f"]  # the other build
+    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": other_isa}}))
     rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
     assert rows[1]["mean [95% CI]"] == "data built on another machine"
