@@ -75,9 +75,11 @@ def _stale_note(cells: list[Path], root: Path) -> str:
 
 
 def _natural(name: str) -> tuple:
-    """Sort key that puts hopper-5pct before hopper-10pct; names whose numbers tie (0p01, 0p1) fall
-    back to the text, so the order never depends on the order the cells were read in."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)], name
+    """Sort key that orders numbers by value, reading the sweeps' `0p08` as 0.08: hopper-5pct before
+    hopper-10pct, filter-threshold-0p01 before -0p08 before -0p1. Ties fall back to the text, so the
+    order never depends on the order the cells were read in."""
+    parts = re.split(r"(\d+(?:p\d+)?)", name)
+    return [float(part.replace("p", ".")) if part[:1].isdigit() else part for part in parts], name
 
 
 def columns(suite: str, cells: list[Cell]) -> dict[str, str]:
