@@ -164,13 +164,18 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change(results, tm
     assert [r["mean [95% CI]"] for r in rows if r["task"] == "hopper-50pct"][1:] == [rows[0]["mean [95% CI]"]] * 2  # copies: the same scores
 
 
+def test_runs_sort_by_the_numbers_in_their_names():
+    names = ["filter-threshold-0p1", "hopper-10pct", "filter-threshold-0p08", "hopper-5pct", "filter-threshold-0p01"]
+    assert sorted(names, key=ledger_report._natural) == [
+        "filter-threshold-0p01", "filter-threshold-0p08", "filter-threshold-0p1", "hopper-5pct", "hopper-10pct"]
+
+
 def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, tmp_path):
     suite = tmp_path / "results" / "paper" / "table1"
     shutil.copytree(results / "paper" / "sensitivity", suite)
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
-    other_isa = ["fma", "avx2"] if "avx512f" in cell["machine"]["isa"] else ["fma", "avx2", "avx512f"]  # the other build
-    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": other_isa}}))
+    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": [*cell["machine"]["isa"], "amx"]}}))  # another CPU
     rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
     assert rows[1]["mean [95% CI]"] == "data built on another machine"
