@@ -182,7 +182,10 @@ def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") 
     evaluation's noise can move the final score by tens of points) minus SPOT's on the mix and on
     the target alone at the seeds both ran on data of one build (paired: a seed shares the phases'
     keys), with a 95% bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V`
-    and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them."""
+    and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them, and
+    beside the BOSA run it varies: the longest run P whose name V extends as `P-...` (`lam0.5`
+    for `lam0.5-cons-0.01`, whose SPOT runs `spot-mix-lam0.5` are then its own too), else the
+    defaults' `bosa`. That last difference is the one a default's choice rests on."""
     by_seed: dict[tuple[str, str], dict[int, tuple[float, tuple]]] = {}
     for c in cells:
         by_seed.setdefault((c.task, c.run), {})[c.seed] = (float(c.summary[key]), data_build(c))
@@ -191,7 +194,11 @@ def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") 
     for task in tasks(cells):
         for run in variants:
             mine = by_seed.get((task, run), {})
-            for other in ("spot-mix", "spot-target", f"spot-mix-{run}", f"spot-target-{run}"):
+            bases = [p for p in variants if run.startswith(f"{p}-")]
+            changes = [run, *bases]
+            spots = [f"spot-{data}-{change}" for change in changes for data in ("mix", "target")]
+            base = [max(bases, key=len)] if bases else ["bosa"] if run != "bosa" else []
+            for other in ("spot-mix", "spot-target", *spots, *base):
                 theirs = by_seed.get((task, other), {})
                 both = sorted(set(mine) & set(theirs))
                 if not both:

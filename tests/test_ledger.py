@@ -151,17 +151,23 @@ def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     assert "hopper-50pct/spot-old/seed0" in (root / "paper" / "sensitivity" / "report.md").read_text().split("Left out")[1]
 
 
-def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change(results, tmp_path):
+def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change_and_beside_the_run_it_varies(results, tmp_path):
     suite = tmp_path / "results" / "paper" / "table1"
     shutil.copytree(results / "paper" / "sensitivity", suite)
-    for run, like in (("lam0.5", "bosa"), ("spot-mix-lam0.5", "spot-mix")):
+    for run, like in (("lam0.5", "bosa"), ("lam0.5-cons-0.01", "bosa"), ("spot-mix-lam0.5", "spot-mix")):
         shutil.copytree(suite / "hopper-50pct" / like, suite / "hopper-50pct" / run)
-    for request in (suite / "hopper-50pct" / "lam0.5").glob("seed*/request.json"):  # the fixture's bosa runs are BC
-        request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
-    rows = ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1")
-    pairs = [r["difference"] for r in rows if r["task"] == "hopper-50pct"]
-    assert pairs == ["BOSA − SPOT mix", "lam0.5 − SPOT mix", "lam0.5 − spot-mix-lam0.5"]
-    assert [r["mean [95% CI]"] for r in rows if r["task"] == "hopper-50pct"][1:] == [rows[0]["mean [95% CI]"]] * 2  # copies: the same scores
+    for run in ("lam0.5", "lam0.5-cons-0.01"):
+        for request in (suite / "hopper-50pct" / run).glob("seed*/request.json"):  # the fixture's bosa runs are BC
+            request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
+    rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
+    assert [r["difference"] for r in rows] == [
+        "BOSA − SPOT mix",
+        "lam0.5 − SPOT mix", "lam0.5 − spot-mix-lam0.5", "lam0.5 − BOSA",
+        "lam0.5-cons-0.01 − SPOT mix", "lam0.5-cons-0.01 − spot-mix-lam0.5", "lam0.5-cons-0.01 − lam0.5",
+    ]  # fmt: skip
+    versus_rows = [r for r in rows if "spot" in r["difference"].lower()]
+    assert [r["mean [95% CI]"] for r in versus_rows] == [rows[0]["mean [95% CI]"]] * 5  # copies: the same scores
+    assert [r["mean [95% CI]"] for r in rows if r not in versus_rows] == ["0.0 [0.0, 0.0]"] * 2
 
 
 def test_runs_sort_by_the_numbers_in_their_names():
