@@ -3,8 +3,7 @@
 A cell of the ledger is one run at one seed::
 
     results/<tier>/<suite>/<task>/<run>/seed<k>/
-        request.json   what was asked: algo, data (names, fraction, sources), --set, tier and
-                       the tier's values it sets (`budget`), seed
+        request.json   what was asked: algo, data (names, fraction, sources), --set, tier, seed
         config.json    the resolved configs and data record of the run (its run directory's)
         evals.csv      its target-env evaluations
         summary.json   final score, mean of the last K evaluations, the last logged training
@@ -16,13 +15,16 @@ equal request is copied rather than trained again (one run can fill a column of 
 SPOT on the mix in Table 1 and in the development suite). The request names the data by its
 recipe (zoo names or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`),
 not by its rows' sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines
-add up, a re-exported zoo variant or a changed tier makes its cells stale, and `summary.json`
-keeps each one's sha256 to pair them.
+add up, and `summary.json` keeps each one's sha256 to pair them. A cell is stale when a zoo variant
+it names was exported again, or when its request no longer resolves to the settings it trained with
+(an algorithm's default, a task's default or a tier changed since): the request names only what
+differs from the defaults, so `config.json` is what pins them.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import shutil
@@ -42,28 +44,7 @@ def request(algo: str, target: str, target_fraction: float, sources, sets, tier:
     return {
         "algo": algo, "target": target, "target_fraction": float(target_fraction), "sources": list(sources),
         "set": list(sets), "tier": tier, "seed": int(seed), "env": env, "policies": policies([target, *sources]),
-        "budget": budget(algo, tier, sets),
     }  # fmt: skip
-
-
-def budget(algo: str, tier: str, sets) -> dict:
-    """The tier's values (`bosa.engine.tiers`) of the settings `algo` has and no `--set` names."""
-    from bosa import algos
-    from bosa.engine import TrainConfig, tiers
-
-    keys = {*typing.get_type_hints(algos.get(algo).Config), *typing.get_type_hints(TrainConfig)}
-    named = {item.split("=", 1)[0].strip() for item in sets}
-    return {k: v for k, v in tiers.tier_overrides(tier, keys).items() if k not in named}
-
-
-def _trained_budget(cell: Path, asked: dict) -> dict:
-    """The budget a cell ran with: its request's, or for a cell recorded before requests named
-    one, its resolved config's values of the keys the budget has now."""
-    if "budget" in asked:
-        return asked["budget"]
-    record = json.loads((cell / "config.json").read_text())
-    values = {**record.get("train", {}), **record.get("config", {})}
-    return {k: values.get(k) for k in budget(asked["algo"], asked["tier"], asked["set"])}
 
 
 def policies(names) -> dict:
@@ -76,13 +57,50 @@ def policies(names) -> dict:
     return {n: collect.policy_tag(*collect.parse_name(n)).removeprefix("-policies") for n in named}
 
 
+def settings(asked: dict, env: str) -> dict | None:
+    """The configs a request resolves to today on `env` (the defaults, the task's, the tier's,
+    then its --set), as `config.json` records them; None for a dataset file not on this machine,
+    whose metadata names the task's quality."""
+    from bosa import algos, engine, zoo
+    from bosa.zoo import collect
+
+    target = asked["target"]
+    if zoo.is_name(target):
+        quality = collect.parse_name(target)[1]
+    elif Path(target).expanduser().exists():
+        quality = zoo.load(target).metadata.get("quality")
+    else:
+        return None
+    return _as_record(engine.resolve(algos.get(asked["algo"], asked["set"]), asked["set"], env, quality, None, asked["tier"]))
+
+
+def _as_record(configs) -> dict:
+    config, train = configs
+    return json.loads(json.dumps({"config": dataclasses.asdict(config), "train": dataclasses.asdict(train)}))
+
+
+def _settings_hold(cell: Path, asked: dict) -> bool:
+    """Whether every setting the cell's request resolves to today is the one it trained with. A
+    setting its config.json lacks (added since) trained at the code's default, the value a new
+    setting keeps the earlier behavior with; a setting removed since does not count."""
+    from bosa import algos, engine
+
+    record = json.loads((cell / "config.json").read_text())
+    now = settings(asked, record["env"])
+    if now is None:
+        return True
+    defaults = _as_record(engine.resolve(algos.get(asked["algo"], asked["set"])))
+    return all({**defaults[part], **record[part]}[k] == v for part in now for k, v in now[part].items())
+
+
 def current(cell: Path) -> bool:
-    """Whether a cell's zoo datasets still come from the shipped policies and its tier's values
-    are still the tier's. A stale cell (a zoo variant exported again since, a tier changed) is
-    left out of reports, and the next sweep trains it again."""
-    asked = json.loads((Path(cell) / "request.json").read_text())
+    """Whether a cell's zoo datasets still come from the shipped policies and its request still
+    resolves to the settings it trained with. A stale cell is left out of reports, and the next
+    sweep trains it again."""
+    cell = Path(cell)
+    asked = json.loads((cell / "request.json").read_text())
     trained_on = asked.get("policies", {})
-    return policies(list(trained_on)) == trained_on and _trained_budget(Path(cell), asked) == budget(asked["algo"], asked["tier"], asked["set"])
+    return policies(list(trained_on)) == trained_on and _settings_hold(cell, asked)
 
 
 def cell_dir(ledger: str | Path, seed: int) -> Path:
@@ -91,13 +109,11 @@ def cell_dir(ledger: str | Path, seed: int) -> Path:
 
 
 def holds(cell: Path, wanted: dict) -> bool:
-    """Whether `cell` is finished with exactly this request (budget included)."""
+    """Whether `cell` is finished with exactly this request, and is current."""
     path, summary = cell / "request.json", cell / "summary.json"
     if not (path.exists() and summary.exists()):
         return False
-    asked, wanted = json.loads(path.read_text()), json.loads(json.dumps(wanted))
-    same = {k: v for k, v in asked.items() if k != "budget"} == {k: v for k, v in wanted.items() if k != "budget"}
-    return same and _trained_budget(cell, asked) == wanted.get("budget", {})
+    return json.loads(path.read_text()) == json.loads(json.dumps(wanted)) and current(cell)
 
 
 def find(tier_root: str | Path, wanted: dict) -> Path | None:

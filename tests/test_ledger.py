@@ -90,16 +90,22 @@ def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file
     assert (folder / "seed0" / "summary.json").read_bytes() != summary
 
 
+def _fake_cell(folder: Path, wanted: dict) -> Path:
+    """A finished cell of `wanted` whose config.json holds the settings it resolves to now."""
+    folder.mkdir()
+    (folder / "summary.json").write_text("{}")
+    (folder / "request.json").write_text(json.dumps(wanted))
+    (folder / "config.json").write_text(json.dumps({"env": "hopper", **ledger.settings(wanted, "hopper")}))
+    return folder
+
+
 def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
     shipped = Path(__file__).parent.parent / "bosa" / "zoo" / "policies"
     shutil.copytree(shipped / "hopper", tmp_path / "hopper")
     monkeypatch.setenv("BOSA_ZOO_POLICIES", str(tmp_path))
     before = ledger.request("spot", "hopper-medium", 0.1, ["hopper-random"], [], "cpu", 0, None)
     assert set(before["policies"]) == {"hopper-medium", "hopper-random"} and before["policies"]["hopper-random"] == ""
-    cell = tmp_path / "cell"
-    cell.mkdir()
-    (cell / "summary.json").write_text("{}")
-    (cell / "request.json").write_text(json.dumps(before))
+    cell = _fake_cell(tmp_path / "cell", before)
     assert ledger.holds(cell, before)
     manifest = tmp_path / "hopper" / "manifest.json"
     manifest.write_text(manifest.read_text() + "\n")  # any change to the export
@@ -108,28 +114,38 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
     assert not ledger.current(cell)
 
 
-def test_a_cell_of_a_tier_changed_since_is_stale_and_trained_again(tmp_path, monkeypatch):
-    """A request records the tier's values its algorithm has (not those a --set names); a cell
-    recorded before requests did is judged by its resolved config."""
+def test_a_changed_default_makes_the_cells_that_trained_with_it_stale_and_not_those_that_set_it(tmp_path, monkeypatch):
+    """A request names only its --set; config.json pins the tier's, the task's and the
+    algorithm's values, so changing any of them retrains exactly the cells that used it."""
+    from bosa.algos import bosa as bosa_module
     from bosa.engine import tiers
 
-    wanted = ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], ["transition_steps=500"], "cpu", 0, None)
-    assert wanted["budget"]["transition_patience"] == tiers.TIERS["cpu"]["transition_patience"] and "transition_steps" not in wanted["budget"]
-    assert ledger.budget("spot", "cpu", []).keys() == {"steps", "eval_every", "vae_steps"} and ledger.budget("bosa", "paper", []) == {}
-    cell = tmp_path / "cell"
-    cell.mkdir()
-    (cell / "summary.json").write_text("{}")
-    (cell / "request.json").write_text(json.dumps(wanted))
-    assert ledger.holds(cell, wanted) and ledger.current(cell)
-    monkeypatch.setitem(tiers.TIERS, "cpu", {**tiers.TIERS["cpu"], "transition_patience": 1000})
-    assert not ledger.current(cell) and not ledger.holds(cell, ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], ["transition_steps=500"], "cpu", 0, None))
-    old = {k: v for k, v in wanted.items() if k != "budget"}  # recorded before requests named a budget
-    config = {"config": {**{k: v for k, v in wanted["budget"].items() if k != "steps"}, "transition_steps": 500}, "train": {"steps": 100_000, "eval_every": 5000}}
-    (cell / "request.json").write_text(json.dumps(old))
-    (cell / "config.json").write_text(json.dumps(config))
-    assert not ledger.current(cell)
-    monkeypatch.setitem(tiers.TIERS, "cpu", {**tiers.TIERS["cpu"], "transition_patience": wanted["budget"]["transition_patience"]})
-    assert ledger.current(cell) and ledger.holds(cell, wanted)
+    asked = lambda sets: ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], sets, "cpu", 0, None)
+    default = _fake_cell(tmp_path / "default", asked([]))
+    named = _fake_cell(tmp_path / "named", asked(["lam=0.5", "transition_patience=500"]))
+    assert ledger.holds(default, asked([])) and ledger.holds(named, asked(["lam=0.5", "transition_patience=500"]))
+    record = json.loads((default / "config.json").read_text())
+    assert record["config"]["lam"] == 0.1 and record["config"]["transition_patience"] == tiers.TIERS["cpu"]["transition_patience"]
+
+    monkeypatch.setitem(tiers.TIERS, "cpu", {**tiers.TIERS["cpu"], "transition_patience": 1000})  # a tier's value
+    assert not ledger.current(default) and not ledger.holds(default, asked([])) and ledger.holds(named, asked(["lam=0.5", "transition_patience=500"]))
+    monkeypatch.undo()
+    assert ledger.current(default)
+    monkeypatch.setattr(bosa_module, "task_defaults", lambda task, quality: {"lam": 0.3})  # a task's default
+    assert not ledger.current(default) and ledger.current(named)
+    monkeypatch.undo()
+
+    record["config"]["a_removed_setting"] = 1  # a setting removed since does not count
+    del record["config"]["kl_weight"]  # one added since trained at its default, the tier's value or not
+    (default / "config.json").write_text(json.dumps(record))
+    assert ledger.current(default)
+    del record["config"]["transition_patience"]
+    (default / "config.json").write_text(json.dumps(record))
+    assert not ledger.current(default)
+    record["config"]["transition_patience"] = tiers.TIERS["cpu"]["transition_patience"]
+    record["config"]["conservation_weight"] = 0.01  # trained with another value than its request resolves to
+    (default / "config.json").write_text(json.dumps(record))
+    assert not ledger.current(default)
 
 
 def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):

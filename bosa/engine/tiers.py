@@ -5,8 +5,8 @@ members, 10 filter samples; the algorithms' own defaults are this tier. `cpu` fi
 the paper's Table 1 (BOSA, SPOT on the mix and SPOT on the 10% target, at one task and seed,
 datasets included) into one 2-core machine's life, with one run per core (docs/validation.md
 measures each phase), by cutting steps and filter samples, not widths or ensemble sizes, and by
-stopping the transition ensemble on held-out target rows. A cell records the tier's values it ran
-with (`bosa.ledger.budget`), so a cell of an earlier `cpu` is stale.
+stopping the transition ensemble on held-out target rows. A ledger cell's `config.json` records the
+values it ran with, so a cell of an earlier `cpu` is stale (`bosa.ledger.current`).
 A tier sits between the task's defaults and `--set`: `--set` still overrides any key.
 """
 
