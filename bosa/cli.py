@@ -228,7 +228,7 @@ def train_cmd(
     reuse: bool = typer.Option(True, help="copy pre-training phases an earlier run finished on the same data, seed, settings and code (bit-identical) instead of recomputing them"),
     phases_from: Path = typer.Option(None, help="a run directory whose finished pre-training phases (same data, seed and settings; any bosa version) this run copies"),
     tier: str = typer.Option("paper", help="budget tier: paper (the appendix: 10^6 updates, 10^5-step CVAEs) or cpu (one Table-1 cell in <= 2 h on 2 cores); --set overrides it"),
-    ledger: Path = typer.Option(None, help="results-ledger folder of this run (results/TIER/SUITE/TASK/RUN): skip if its seed's cell holds this request, else record the finished run there"),
+    ledger: Path = typer.Option(None, help="results-ledger folder of this run (results/TIER/SUITE/TASK/RUN): skip if its seed's cell holds this run, else record the finished run there"),
 ):
     """Train an algorithm offline; evaluates in the target env and checkpoints as it goes."""
     sets = [*set_, f"steps={steps}"] if steps is not None else list(set_)

@@ -9,22 +9,25 @@ A cell of the ledger is one run at one seed::
         summary.json   final score, mean of the last K evaluations, the last logged training
                        metrics (Q, losses), wall time, tier, commit, data sha256, machine
 
-Checkpoints never enter it. A cell whose `request.json` equals a new request is done: `bosa train
---ledger` and `bosa sweep --ledger` skip it, and a cell of another suite of the same tier with an
-equal request is copied rather than trained again (one run can fill a column of two suites, e.g.
-SPOT on the mix in Table 1 and in the development suite). The request names the data by its
-recipe (zoo names or files, fraction, seeds) and each zoo name's shipped policies (`policy_tag`),
-not by its rows' sha256, which varies across CPUs (docs/zoo.md): cells trained on other machines
-add up, and `summary.json` keeps each one's sha256 to pair them. A cell is stale when a zoo variant
-it names was exported again, or when its request no longer resolves to the settings it trained with
-(an algorithm's default, a task's default or a tier changed since): the request names only what
-differs from the defaults, so `config.json` is what pins them.
+Checkpoints never enter it. Two cells hold the same run when they agree on the algorithm, the
+data (names or files, fraction, sources, each zoo name's shipped policies), the seed and every
+setting the run trained with, however its `--set` spelled them: a cell's `config.json` pins the
+settings, the request only names what differs from the defaults. A cell whose run a new request
+asks for is done: `bosa train --ledger` and `bosa sweep --ledger` skip it, and one of another suite
+of the ledger is copied rather than trained again (one run can fill a column of two suites, e.g.
+SPOT on the mix in Table 1 and in the development suite, and the run a default names once it
+changed). The data are named by recipe (`policy_tag` for zoo names), not by their rows' sha256,
+which varies across CPUs (docs/zoo.md): cells trained on other machines add up, and
+`summary.json` keeps each one's sha256 to pair them. A cell is stale when its own request no
+longer asks for its run: a zoo variant it names was exported again, or a default it trained with
+(an algorithm's, a task's, a tier's) changed.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import shutil
@@ -57,21 +60,33 @@ def policies(names) -> dict:
     return {n: collect.policy_tag(*collect.parse_name(n)).removeprefix("-policies") for n in named}
 
 
-def settings(asked: dict, env: str) -> dict | None:
-    """The configs a request resolves to today on `env` (the defaults, the task's, the tier's,
-    then its --set), as `config.json` records them; None for a dataset file not on this machine,
-    whose metadata names the task's quality."""
+SAME_RUN = ("algo", "target", "target_fraction", "sources", "seed", "env", "policies")  # and the settings
+
+
+def settings(asked: dict) -> dict | None:
+    """The configs a request resolves to today (the defaults, the task's, the tier's, then its
+    --set), as `config.json` records them; None for a dataset file not on this machine, whose
+    metadata names the task."""
     from bosa import algos, engine, zoo
     from bosa.zoo import collect
 
     target = asked["target"]
     if zoo.is_name(target):
-        quality = collect.parse_name(target)[1]
+        env, quality = collect.parse_name(target)
     elif Path(target).expanduser().exists():
-        quality = zoo.load(target).metadata.get("quality")
+        env, quality = _file_task(str(Path(target).expanduser().resolve()), Path(target).expanduser().stat().st_mtime_ns)
     else:
         return None
-    return _as_record(engine.resolve(algos.get(asked["algo"], asked["set"]), asked["set"], env, quality, None, asked["tier"]))
+    return _as_record(engine.resolve(algos.get(asked["algo"], asked["set"]), asked["set"], asked["env"] or env, quality, None, asked["tier"]))
+
+
+@functools.lru_cache(maxsize=None)
+def _file_task(path: str, mtime_ns: int) -> tuple[str | None, str | None]:
+    """A dataset file's (env, quality) from its metadata, read once per version of the file."""
+    from bosa import zoo
+
+    metadata = zoo.load(path).metadata
+    return metadata.get("env"), metadata.get("quality")
 
 
 def _as_record(configs) -> dict:
@@ -79,28 +94,48 @@ def _as_record(configs) -> dict:
     return json.loads(json.dumps({"config": dataclasses.asdict(config), "train": dataclasses.asdict(train)}))
 
 
-def _settings_hold(cell: Path, asked: dict) -> bool:
-    """Whether every setting the cell's request resolves to today is the one it trained with. A
-    setting its config.json lacks (added since) trained at the code's default, the value a new
-    setting keeps the earlier behavior with; a setting removed since does not count."""
+@functools.lru_cache(maxsize=None)
+def _code_defaults(algo: str, sets: tuple) -> str:
     from bosa import algos, engine
 
+    return json.dumps(_as_record(engine.resolve(algos.get(algo, sets))))
+
+
+def trained_settings(cell: Path) -> dict:
+    """The settings a cell trained with: its config.json's, a setting added to the code since at
+    the code's default (the value a new setting keeps the earlier behavior with)."""
+    asked = json.loads((cell / "request.json").read_text())
     record = json.loads((cell / "config.json").read_text())
-    now = settings(asked, record["env"])
-    if now is None:
-        return True
-    defaults = _as_record(engine.resolve(algos.get(asked["algo"], asked["set"])))
-    return all({**defaults[part], **record[part]}[k] == v for part in now for k, v in now[part].items())
+    defaults = json.loads(_code_defaults(asked["algo"], tuple(asked["set"])))
+    return {part: {**defaults[part], **record[part]} for part in defaults}
+
+
+def _holds_run(cell: Path, wanted: dict, wanted_settings: dict | None) -> bool:
+    path = cell / "request.json"
+    if not (path.exists() and (cell / "summary.json").exists()):
+        return False
+    asked = json.loads(path.read_text())
+    if wanted_settings is None:  # a dataset file not on this machine: its request alone
+        return asked == wanted
+    if any(asked.get(k) != wanted[k] for k in SAME_RUN):
+        return False
+    trained = trained_settings(cell)
+    return all(trained[part].get(k) == v for part, values in wanted_settings.items() for k, v in values.items())  # a setting removed since does not count
+
+
+def holds(cell: Path, wanted: dict) -> bool:
+    """Whether `cell` is finished with the run `wanted` asks for: the same algorithm, data and
+    seed, and every setting `wanted` resolves to today."""
+    return _holds_run(Path(cell), json.loads(json.dumps(wanted)), settings(wanted))
 
 
 def current(cell: Path) -> bool:
-    """Whether a cell's zoo datasets still come from the shipped policies and its request still
-    resolves to the settings it trained with. A stale cell is left out of reports, and the next
-    sweep trains it again."""
+    """Whether a cell's own request still asks for its run: its zoo datasets still come from the
+    shipped policies and its settings are still what its request resolves to. A stale cell is
+    left out of reports, and the next sweep trains it again."""
     cell = Path(cell)
     asked = json.loads((cell / "request.json").read_text())
-    trained_on = asked.get("policies", {})
-    return policies(list(trained_on)) == trained_on and _settings_hold(cell, asked)
+    return holds(cell, {**asked, "policies": policies(list(asked["policies"]))})
 
 
 def cell_dir(ledger: str | Path, seed: int) -> Path:
@@ -108,45 +143,39 @@ def cell_dir(ledger: str | Path, seed: int) -> Path:
     return Path(ledger) / f"seed{seed}"
 
 
-def holds(cell: Path, wanted: dict) -> bool:
-    """Whether `cell` is finished with exactly this request, and is current."""
-    path, summary = cell / "request.json", cell / "summary.json"
-    if not (path.exists() and summary.exists()):
-        return False
-    return json.loads(path.read_text()) == json.loads(json.dumps(wanted)) and current(cell)
-
-
 def find(tier_root: str | Path, wanted: dict) -> Path | None:
-    """A finished cell below `tier_root` (`results/<tier>`) with exactly this request, if any."""
-    return next((c for c in cells(tier_root) if holds(c, wanted)), None)
+    """A finished cell below `tier_root` (`results/<tier>`) with the run `wanted` asks for, if any."""
+    wanted_settings = settings(wanted)
+    wanted = json.loads(json.dumps(wanted))
+    return next((c for c in cells(tier_root) if _holds_run(c, wanted, wanted_settings)), None)
 
 
 def same_elsewhere(run_ledger: str | Path, wanted: dict) -> Path | None:
-    """Another finished cell with this request, for a run recording into `run_ledger`
+    """Another finished cell with the run `wanted` asks for, for a run recording into `run_ledger`
     (`results/<tier>/<suite>/<task>/<run>`): searched from the folder two above it, the tier's
     (or the whole ledger's for a suite without tasks; the request names the tier)."""
     return find(Path(run_ledger).parents[2], wanted)
 
 
 def adopt(run_ledger: str | Path, seed: int, wanted: dict) -> Path | None:
-    """Copy into the run's cell of `seed` the cell elsewhere that holds this request; the
-    original's folder, or None if there is none."""
+    """Copy into the run's cell of `seed` the cell elsewhere that holds the run `wanted` asks for;
+    the original's folder, or None if there is none."""
     same = same_elsewhere(run_ledger, wanted)
     if same is not None:
-        copy_cell(same, cell_dir(run_ledger, seed))
+        copy_cell(same, cell_dir(run_ledger, seed), wanted)
     return same
 
 
-def copy_cell(source: Path, cell: Path) -> dict:
-    """Record in `cell` the run that `source` records (an equal request); its summary names the
-    original in `copy_of`, so a table can count the run once. Returns the summary."""
+def copy_cell(source: Path, cell: Path, wanted: dict) -> dict:
+    """Record in `cell`, as asked by `wanted`, the run that `source` records; its summary names
+    the original in `copy_of`, so a table can count the run once. Returns the summary."""
     summary = json.loads((source / "summary.json").read_text())
     summary.setdefault("copy_of", source.relative_to(source.parents[4]).as_posix())  # a copy's copy names the original
     cell.mkdir(parents=True, exist_ok=True)
     for name in ("evals.csv", "config.json"):
         shutil.copyfile(source / name, cell / name)
     checkpoint.atomic_write_json(cell / "summary.json", summary)
-    shutil.copyfile(source / "request.json", cell / "request.json")  # last: a cell without it is not done
+    checkpoint.atomic_write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 
 

@@ -89,8 +89,8 @@ class Run:
 
     def status(self) -> str:
         """running (another process trains it now), done (finished with this run's steps, or in
-        the ledger with this request), copy (another suite's cell of the ledger holds this
-        request), partial (started or shorter), or new."""
+        the ledger with this run), copy (another suite's cell of the ledger holds this run),
+        partial (started or shorter), or new."""
         if runlock.holder(self.out) is not None:
             return "running"
         if self.ledger is not None:
@@ -368,7 +368,7 @@ def run(
     for r in runs:
         same = ledger.adopt(r.ledger, r.seed, r.request()) if r.status() == "copy" else None
         if same is not None:
-            log(f"copy  {r.name} seed {r.seed}: the same request is in the ledger at {same}")
+            log(f"copy  {r.name} seed {r.seed}: the same run is in the ledger at {same}")
     if next_cells_n is not None:
         runs = next_cells(runs, next_cells_n)
     todo = [r for r in runs if r.status() != "done"]

@@ -45,7 +45,7 @@ def run(
     `quick` caps every phase (`bosa.engine.plan.QUICK`) before `sets` apply.
 
     `tier` names the phases' budgets (`bosa.engine.tiers`). With `ledger` (a run's folder in the
-    results ledger, `results/<tier>/<suite>/<task>/<run>`), a run whose cell already holds this request
+    results ledger, `results/<tier>/<suite>/<task>/<run>`), a run whose cell already holds it
     is skipped, one that another cell of the tier holds is copied from it, and a finished run is
     recorded there (`bosa.ledger`)."""
     stored, base = out / "config.json" if out else None, None
@@ -66,7 +66,7 @@ def run(
         return bosa_ledger.cell_dir(ledger, seed)
     same = bosa_ledger.adopt(ledger, seed, wanted) if ledger is not None else None
     if same is not None:
-        print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} copies {same} (the same request)", file=sys.stderr)
+        print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} copies {same} (the same run)", file=sys.stderr)
         return bosa_ledger.cell_dir(ledger, seed)
     algorithm = algos.get(algo, sets)
     engine.resolve(algorithm, sets)  # reject bad --set before loading any data

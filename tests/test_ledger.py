@@ -92,10 +92,11 @@ def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file
 
 def _fake_cell(folder: Path, wanted: dict) -> Path:
     """A finished cell of `wanted` whose config.json holds the settings it resolves to now."""
-    folder.mkdir()
+    folder.mkdir(parents=True)
+    (folder / "evals.csv").write_text("step,normalized_mean\n10,1.0\n")
     (folder / "summary.json").write_text("{}")
     (folder / "request.json").write_text(json.dumps(wanted))
-    (folder / "config.json").write_text(json.dumps({"env": "hopper", **ledger.settings(wanted, "hopper")}))
+    (folder / "config.json").write_text(json.dumps({"env": "hopper", **ledger.settings(wanted)}))
     return folder
 
 
@@ -112,6 +113,20 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
     after = ledger.request("spot", "hopper-medium", 0.1, ["hopper-random"], [], "cpu", 0, None)
     assert after["policies"]["hopper-medium"] != before["policies"]["hopper-medium"] and not ledger.holds(cell, after)
     assert not ledger.current(cell)
+
+
+def test_two_spellings_of_one_run_are_one_cell_and_a_changed_setting_is_another(tmp_path):
+    """The ledger compares what a run trained with, not how its --set spelled it: the run a
+    default names is the run that sets that value."""
+    asked = lambda sets, seed=0: ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], sets, "cpu", seed, None)
+    cell = _fake_cell(tmp_path / "results" / "cpu" / "suite" / "task" / "cons" / "seed0", asked(["conservation_weight=0.1", "steps=100000"]))
+    assert ledger.holds(cell, asked([])) and ledger.holds(cell, asked(["lam=0.1"]))
+    assert not ledger.holds(cell, asked(["conservation_weight=0.01"])) and not ledger.holds(cell, asked([], seed=1))
+    assert not ledger.holds(cell, {**asked([]), "sources": ["hopper-joint-medium"]})
+    run = tmp_path / "results" / "cpu" / "suite" / "task" / "bosa"
+    assert ledger.adopt(run, 0, asked([])) == cell
+    assert json.loads((run / "seed0" / "request.json").read_text()) == asked([]) and ledger.current(run / "seed0")
+    assert json.loads((run / "seed0" / "summary.json").read_text())["copy_of"] == "cpu/suite/task/cons/seed0"
 
 
 def test_a_changed_default_makes_the_cells_that_trained_with_it_stale_and_not_those_that_set_it(tmp_path, monkeypatch):
