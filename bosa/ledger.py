@@ -33,7 +33,6 @@ import math
 import shutil
 import subprocess
 import time
-import typing
 from pathlib import Path
 
 import bosa
