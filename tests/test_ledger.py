@@ -151,10 +151,10 @@ def test_a_changed_default_makes_the_cells_that_trained_with_it_stale_and_not_th
     monkeypatch.undo()
 
     record["config"]["a_removed_setting"] = 1  # a setting removed since does not count
-    del record["config"]["kl_weight"]  # one added since trained at its default, the tier's value or not
+    del record["config"]["kl_weight"]  # one added since trained at the code's default: today's value here
     (default / "config.json").write_text(json.dumps(record))
     assert ledger.current(default)
-    del record["config"]["transition_patience"]
+    del record["config"]["transition_patience"]  # and not the cpu tier's here
     (default / "config.json").write_text(json.dumps(record))
     assert not ledger.current(default)
     record["config"]["transition_patience"] = tiers.TIERS["cpu"]["transition_patience"]
