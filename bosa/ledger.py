@@ -69,11 +69,11 @@ def settings(asked: dict) -> dict | None:
     from bosa import algos, engine, zoo
     from bosa.zoo import collect
 
-    target = asked["target"]
+    target, file = asked["target"], Path(asked["target"]).expanduser()
     if zoo.is_name(target):
         env, quality = collect.parse_name(target)
-    elif Path(target).expanduser().exists():
-        env, quality = _file_task(str(Path(target).expanduser().resolve()), Path(target).expanduser().stat().st_mtime_ns)
+    elif file.exists():
+        env, quality = _file_task(str(file.resolve()), file.stat().st_mtime_ns)
     else:
         return None
     return _as_record(engine.resolve(algos.get(asked["algo"], asked["set"]), asked["set"], asked["env"] or env, quality, None, asked["tier"]))
@@ -94,18 +94,18 @@ def _as_record(configs) -> dict:
 
 
 @functools.lru_cache(maxsize=None)
-def _code_defaults(algo: str, sets: tuple) -> str:
+def _code_defaults(algo: str, sets: tuple) -> dict:
+    """The algorithm's own configs (no task, paper tier, no --set but a wrapper's base); read only."""
     from bosa import algos, engine
 
-    return json.dumps(_as_record(engine.resolve(algos.get(algo, sets))))
+    return _as_record(engine.resolve(algos.get(algo, sets)))
 
 
-def trained_settings(cell: Path) -> dict:
-    """The settings a cell trained with: its config.json's, a setting added to the code since at
-    the code's default (the value a new setting keeps the earlier behavior with)."""
-    asked = json.loads((cell / "request.json").read_text())
+def _trained_settings(cell: Path, asked: dict) -> dict:
+    """The settings the cell of request `asked` trained with: its config.json's, a setting added
+    to the code since at the code's default (the value a new setting keeps the earlier behavior with)."""
     record = json.loads((cell / "config.json").read_text())
-    defaults = json.loads(_code_defaults(asked["algo"], tuple(asked["set"])))
+    defaults = _code_defaults(asked["algo"], tuple(asked["set"]))
     return {part: {**defaults[part], **record[part]} for part in defaults}
 
 
@@ -118,7 +118,7 @@ def _holds_run(cell: Path, wanted: dict, wanted_settings: dict | None) -> bool:
         return asked == wanted
     if any(asked.get(k) != wanted[k] for k in SAME_RUN):
         return False
-    trained = trained_settings(cell)
+    trained = _trained_settings(cell, asked)
     return all(trained[part].get(k) == v for part, values in wanted_settings.items() for k, v in values.items())  # a setting removed since does not count
 
 
