@@ -41,7 +41,7 @@ TD3 (`common`), trained on D_mix = D_target ∪ D_source:
 
 Defaults (`Config`; the appendix, "Dataset and Hyper-parameters"): the TD3 base with actor
 dropout 0.1; SPOT's policy term with λ per task (0.1 otherwise); exp(ε'_th) = 0.2 (the grid's
-strictest); the literal value bound with w_cons = 0.1; an ensemble of 5, L = 10; both CVAEs
+strictest); the literal value bound with w_cons = 0.01; an ensemble of 5, L = 10; both CVAEs
 750-750, latent 2·dim, β = kl_weight = 0.5, Adam 1e-3, batch 256, 10⁵ steps. The Lagrangian's:
 λ_policy = 0.1, η = 1e-3, exp(ε_th) = 0.5 (outside the paper's grid: docs/validation.md), ξ = 0.05
 (e.g. 5% of the states one nat under ε_th). The paper's grid: λ_policy and λ_transition ∈ {0.1,
@@ -50,6 +50,12 @@ strictest); the literal value bound with w_cons = 0.1; an ensemble of 5, L = 10;
 it weights the filtered TD term on source rows (default 1, the equation as written). The filter's
 log-likelihood is in normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so
 log T̂ ≤ 0.12 per state dim.
+
+Why w_cons = 0.01, the grid's smaller nonzero weight: on the development tasks (docs/validation.md)
+it is the one bound of the grid, the alternatives above included, at least level with w_cons = 0.1
+on both. On walker2d-joint the filter cuts most of the source; at 0.1 the literal bound sinks Q on
+the cut rows to -3·10⁴ and below, where the data's values are in the hundreds, and 0, "passed"
+and "cql" let Q diverge upward.
 
 Units of the Lagrangian: with β = 0.5 and a latent of 2·d (d = dim a), elbo = -4d · ℓ + 0.12d.
 So its λ weighs the constraint 4d times (12× on hopper) as much as SPOT's λ weighs ℓ (λ fixed at
@@ -98,7 +104,7 @@ class Config(common.TD3Config):
     filter_threshold: float = math.log(0.2)  # ε'_th
     transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
     value_bound: str = "literal"  # B: "literal" (Eq. 5), "passed" or "cql" (module doc)
-    conservation_weight: float = 0.1  # w_cons
+    conservation_weight: float = 0.01  # w_cons (module doc: why not 0.1)
     ensemble: int = 5  # transition CVAEs T̂_target; the filter takes their min
     filter_samples: int = 10  # L importance samples per row for the filter
     filter_chunk: int = 0  # rows per step of the one-time filter; 0: `transition_filter.auto_filter_chunk()`
