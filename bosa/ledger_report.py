@@ -184,7 +184,7 @@ def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") 
     keys), with a 95% bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V`
     and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them, and
     beside the BOSA run it varies: the longest run P whose name V extends as `P-...` (`lam0.5`
-    for `lam0.5-cons-0.01`, whose SPOT runs `spot-mix-lam0.5` are then its own too), else the
+    for `lam0.5-cons-0.1`, whose SPOT runs `spot-mix-lam0.5` are then its own too), else the
     defaults' `bosa`. That last difference is the one a default's choice rests on."""
     by_seed: dict[tuple[str, str], dict[int, tuple[float, tuple]]] = {}
     for c in cells:
