@@ -57,7 +57,7 @@ forms above, it is the only one at least level with w_cons = 0.1 on both develop
 sinks Q on the cut rows to -3·10⁴ to -9·10⁴ at 0.1 and to -5·10³ to -2·10⁴ at 0.01, where the
 data's values are in the hundreds, and 0, "passed" and "cql" let Q diverge upward. exp(ε'_th)
 stays the grid's strictest 0.2: at w_cons = 0.1 the looser 0.08 and 0.1 gain on walker2d-joint and
-lose at the final evaluation on hopper-mass; at 0.01, 0.1 loses 50 points on walker2d-joint (2 seeds).
+lose at the final evaluation on hopper-mass; at 0.01, 0.1 loses 43 points on walker2d-joint (3 seeds).
 
 Units of the Lagrangian: with β = 0.5 and a latent of 2·d (d = dim a), elbo = -4d · ℓ + 0.12d.
 So its λ weighs the constraint 4d times (12× on hopper) as much as SPOT's λ weighs ℓ (λ fixed at
