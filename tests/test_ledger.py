@@ -118,10 +118,13 @@ def test_a_re_exported_zoo_variant_makes_its_cells_stale(tmp_path, monkeypatch):
 def test_two_spellings_of_one_run_are_one_cell_and_a_changed_setting_is_another(tmp_path):
     """The ledger compares what a run trained with, not how its --set spelled it: the run a
     default names is the run that sets that value."""
+    from bosa.algos.bosa import Config
+
+    weight = Config().conservation_weight
     asked = lambda sets, seed=0: ledger.request("bosa", "hopper-medium", 0.1, ["hopper-mass-medium"], sets, "cpu", seed, None)
-    cell = _fake_cell(tmp_path / "results" / "cpu" / "suite" / "task" / "cons" / "seed0", asked(["conservation_weight=0.01", "steps=100000"]))
+    cell = _fake_cell(tmp_path / "results" / "cpu" / "suite" / "task" / "cons" / "seed0", asked([f"conservation_weight={weight}", "steps=100000"]))
     assert ledger.holds(cell, asked([])) and ledger.holds(cell, asked(["lam=0.1"]))
-    assert not ledger.holds(cell, asked(["conservation_weight=0.1"])) and not ledger.holds(cell, asked([], seed=1))
+    assert not ledger.holds(cell, asked([f"conservation_weight={weight * 10}"])) and not ledger.holds(cell, asked([], seed=1))
     assert not ledger.holds(cell, {**asked([]), "sources": ["hopper-joint-medium"]})
     run = tmp_path / "results" / "cpu" / "suite" / "task" / "bosa"
     assert ledger.adopt(run, 0, asked([])) == cell
@@ -158,7 +161,7 @@ def test_a_changed_default_makes_the_cells_that_trained_with_it_stale_and_not_th
     (default / "config.json").write_text(json.dumps(record))
     assert not ledger.current(default)
     record["config"]["transition_patience"] = tiers.TIERS["cpu"]["transition_patience"]
-    record["config"]["conservation_weight"] = 0.1  # trained with another value than its request resolves to
+    record["config"]["conservation_weight"] = 10 * bosa_module.Config().conservation_weight  # trained with another value than its request resolves to
     (default / "config.json").write_text(json.dumps(record))
     assert not ledger.current(default)
 
