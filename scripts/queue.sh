@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Work the queue (scripts/queue.txt) on one core, resumably. Every session starts both cores so:
+#   mkdir -p ~/.cache/bosa && for c in 0 1; do nohup scripts/queue.sh $c >> ~/.cache/bosa/queue-core$c.log 2>&1 & done
+# A line ends when its command exits; a failed line is logged and the next one starts. The queue
+# is read again after each line, so an edit to queue.txt takes effect at the next line.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+. .venv/bin/activate
+CORE="${1:?usage: scripts/queue.sh CORE}"
+done_lines=()
+while :; do
+  next=""
+  while IFS= read -r line; do
+    [[ -z "$line" || "$line" == \#* ]] && continue
+    [[ " ${done_lines[*]-} " == *" ${line// /_} "* ]] && continue
+    next="$line"; break
+  done < scripts/queue.txt
+  [ -n "$next" ] || break
+  done_lines+=("${next// /_}")
+  echo "=== $(date -Is) core $CORE: $next"
+  # shellcheck disable=SC2086
+  nice -n 10 taskset -c "$CORE" $next || { rc=$?; echo "=== $(date -Is) core $CORE: exit $rc from: $next"; }
+done
+echo "=== $(date -Is) core $CORE: queue done"
