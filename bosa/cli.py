@@ -130,8 +130,11 @@ DATASET_HELP = "dataset: FILE.hdf5 / FILE.h5 (D4RL), FILE.npz, or a Minari id (n
 
 
 @data_app.command("info")
-def data_info_cmd(path: str = typer.Argument(..., help=DATASET_HELP)):
-    """Size, dims, episodes, return statistics and metadata of a dataset."""
+def data_info_cmd(
+    path: str = typer.Argument(..., help=DATASET_HELP),
+    target_env: str = typer.Option(None, "--target-env", help="env whose dynamics the mismatch row measures against (default: the dataset's base env)"),
+):
+    """Size, dims, episodes, return statistics, mismatch to the target env's dynamics and metadata of a dataset."""
     import json
 
     from bosa import zoo
@@ -151,6 +154,7 @@ def data_info_cmd(path: str = typer.Argument(..., help=DATASET_HELP)):
     if ds.domain is not None:
         rows.append(("domain", f"{int((ds.domain == 0).sum()):,} target / {int((ds.domain == 1).sum()):,} source"))
     rows += _beside_d4rl(ds, returns)
+    rows += _mismatch(ds, target_env)
     rows += [(f"metadata.{k}", v if isinstance(v, str) else json.dumps(v)) for k, v in ds.metadata.items()]
     table = Table(title=path, show_header=False)
     table.add_column(style="bold")
@@ -178,6 +182,31 @@ def _beside_d4rl(ds, returns) -> list[tuple[str, str]]:
         ("mean length: bosa / D4RL", f"{len(ds) / len(returns):.1f} / {show(ref['mean_length'], '.1f')}"),
         ("normalized return: bosa / D4RL", f"{normalized.mean():.1f} ± {normalized.std():.1f} / {show(ref['normalized_return_mean'], '.1f')}"),
     ]
+
+
+def _mismatch(ds, target_env: str | None) -> list[tuple[str, str]]:
+    """The oracle's row: how far the dataset's next states are from the target env's, in the
+    dataset's std units, and the share past BOSA's filter tolerance (`bosa.data.oracle`)."""
+    from bosa import envs
+    from bosa.algos.bosa import Config
+    from bosa.data import fingerprint, oracle
+    from bosa.progress import Progress
+
+    env = ds.metadata.get("env")
+    target_env = target_env or (envs.parse_variant(env)[0] if isinstance(env, str) else None)
+    if target_env is None or envs.parse_variant(target_env)[0] not in oracle.RESTORABLE:
+        return []
+    with Progress(True) as bar:
+        truth = oracle.cached(ds, target_env, fingerprint(ds), bar)
+    tolerance = oracle.filter_tolerance(ds.obs_dim, Config.kl_weight, Config.filter_threshold)
+    s = oracle.summary(oracle.squared_mismatch(ds, truth, ds.normalization()[1]), truth.restorable, tolerance)
+    if "mean" not in s:
+        return [(f"mismatch vs {target_env}", f"no row restorable ({s['unrestorable']:,} rows)")]
+    text = (
+        f"Σ((s' − s'*)/std)²: mean {s['mean']:.3g}, median {s['median']:.3g}, p99 {s['p99']:.3g}; "
+        f"{s['above']:.2%} above BOSA's filter tolerance {tolerance:.2f}; {s['unrestorable']:,} rows not restorable (a clipped velocity)"
+    )
+    return [(f"mismatch vs {target_env}", text)]
 
 
 @data_app.command("validate")
