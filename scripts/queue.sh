@@ -19,6 +19,6 @@ while :; do
   done_lines+=("${next// /_}")
   echo "=== $(date -Is) core $CORE: $next"
   # shellcheck disable=SC2086
-  nice -n 10 taskset -c "$CORE" $next || { rc=$?; echo "=== $(date -Is) core $CORE: exit $rc from: $next"; }
+  taskset -c "$CORE" $next || { rc=$?; echo "=== $(date -Is) core $CORE: exit $rc from: $next"; }
 done
 echo "=== $(date -Is) core $CORE: queue done"

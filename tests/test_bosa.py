@@ -145,8 +145,12 @@ def test_filter_weights(pieces):
     assert np.all(w[~source] == 1) and np.all(w[source][:-20] == 0) and np.all(w[source][-20:] == 1)
     w = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, value_on_target=True)))
     assert np.all(w[source] == 0) and np.all(w[~source] == 1)
-    w = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, filter=False, transition_weight=0.3)))
-    assert np.allclose(w[source], 0.3)
+    w = np.asarray(bosa_algo.td_weights(batch, dataclasses.replace(config, filter=False)))
+    assert np.all(w == 1)
+    pass_column = np.zeros(len(source), np.float32)
+    pass_column[:5] = 1.0
+    w = np.asarray(bosa_algo.td_weights({**batch, "filter_pass": pass_column}, dataclasses.replace(config, filter_by="random")))
+    np.testing.assert_array_equal(w, pass_column)
 
 
 def test_spot_policy_term_is_spots_actor_loss(pieces):

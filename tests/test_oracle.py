@@ -61,3 +61,34 @@ def test_targets_it_cannot_step_exactly_are_refused():
         oracle.true_next(ds, "ant")
     with pytest.raises(UserError, match="dims"):
         oracle.true_next(ds, "walker2d")
+
+
+def test_the_filter_controls_change_only_which_source_rows_pass():
+    from bosa.algos import bosa as bosa_algo
+    from bosa.data import SOURCE
+    from bosa.zoo import load_mix
+
+    mixed = load_mix("hopper-medium", 0.5, ["hopper-mass-medium"])
+    source = mixed.domain == SOURCE
+    logp = np.random.default_rng(0).normal(-1.0, 1.0, len(mixed)).astype(np.float32)  # a stand-in for the ensemble's
+    config = bosa_algo.Config()
+    learned = logp > config.filter_threshold
+    truth = oracle.cached(mixed, "hopper", fingerprint(mixed))
+    sq = oracle.squared_mismatch(mixed, truth, mixed.normalization()[1])
+    known = source & truth.restorable
+    for mode in ("oracle", "oracle-tolerance", "random"):
+        cfg = bosa_algo.Config(filter_by=mode)
+        passed = bosa_algo.main_columns(cfg, {"transition_logp": logp}, mixed, "hopper", 0)["filter_pass"] > 0.5
+        np.testing.assert_array_equal(passed[~source], learned[~source])
+        if mode != "random":  # the rows the oracle cannot check keep the ensemble's verdict
+            np.testing.assert_array_equal(passed[source & ~truth.restorable], learned[source & ~truth.restorable])
+        if mode == "oracle-tolerance":
+            tol = oracle.filter_tolerance(mixed.obs_dim, cfg.kl_weight, cfg.filter_threshold)
+            np.testing.assert_array_equal(passed[known], sq[known] <= tol)
+            continue
+        assert passed[source].sum() == learned[source].sum()
+        if mode == "oracle":
+            assert sq[known & passed].max() <= sq[known & ~passed].min()
+        else:
+            assert 0 < (passed & ~learned & source).sum() < source.sum()
+    assert bosa_algo.main_columns(config, {"transition_logp": logp}, mixed, "hopper", 0) == {}

@@ -27,6 +27,10 @@ and optionally:
   main phase (its steps are ``--steps``); for algorithms that rearrange the main phase itself
   (e.g. Finetune: part of the steps on source rows, the rest, as "main", on target rows).
   Without it a run is ``(*pretrain(config), main)``.
+* ``main_columns(config, rows, data, env, seed) -> dict`` -- per-transition columns computed on
+  the host right before the main phase, from the rows with the pre-training phases' columns
+  (``rows``), the `Dataset` and the target env (e.g. BOSA's filter controls, which read the
+  simulator's true next states). Deterministic in its inputs: a resumed run computes them again.
 """
 
 from __future__ import annotations
@@ -119,11 +123,12 @@ class Algorithm:
     pretrain: Callable[..., tuple[Phase, ...]] = no_pretrain
     task_defaults: Callable[[str, str | None], dict] = no_task_defaults
     schedule: Callable[[Any, Phase], tuple[Phase, ...]] | None = None
+    main_columns: Callable[..., dict] | None = None
     train_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_module(cls, name: str, module: ModuleType) -> Algorithm:
-        optional = {k: getattr(module, k) for k in ("pretrain", "task_defaults", "schedule") if hasattr(module, k)}
+        optional = {k: getattr(module, k) for k in ("pretrain", "task_defaults", "schedule", "main_columns") if hasattr(module, k)}
         optional["train_defaults"] = dict(getattr(module, "TRAIN_DEFAULTS", {}))
         return cls(name, module.Config, module.init, module.update, module.act, **optional)
 

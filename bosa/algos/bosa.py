@@ -76,17 +76,20 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from bosa import nets
 from bosa.algos import common, spot
 from bosa.algos.api import Spec
 from bosa.algos.transition_filter import TransitionFilter
+from bosa.data import fingerprint, oracle
 from bosa.data.dataset import SOURCE, TARGET
 
 POLICY_TERMS = ("spot", "lagrangian")
 CONSTRAINTS = ("mean", "every_state")
 VALUE_BOUNDS = ("literal", "passed", "cql")
+FILTERS = ("learned", "oracle", "oracle-tolerance", "random")  # `main_columns`
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,7 @@ class Config(common.TD3Config):
     policy_slack: float = 0.05  # "every_state": ξ, the mean shortfall under ε_th the constraint allows
     # supported value optimization
     filter_threshold: float = math.log(0.2)  # ε'_th
-    transition_weight: float = 1.0  # λ_transition: weight of the filtered TD term on source rows
+    filter_by: str = "learned"  # the source rows the filter keeps: the ensemble's, or a control (`main_columns`)
     value_bound: str = "literal"  # B: "literal" (Eq. 5), "passed" or "cql" (module doc)
     conservation_weight: float = 0.01  # w_cons (module doc: why not 0.1)
     ensemble: int = 5  # transition CVAEs T̂_target; the filter takes their min
@@ -153,7 +156,7 @@ class State:
 
 
 def init(key, spec: Spec, config: Config) -> State:
-    for name, allowed in (("policy_term", POLICY_TERMS), ("policy_constraint", CONSTRAINTS), ("value_bound", VALUE_BOUNDS)):
+    for name, allowed in (("policy_term", POLICY_TERMS), ("policy_constraint", CONSTRAINTS), ("value_bound", VALUE_BOUNDS), ("filter_by", FILTERS)):
         if getattr(config, name) not in allowed:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(config, name)!r}")
     lam = config.lam if config.policy_term == "spot" else config.lam_init
@@ -166,17 +169,54 @@ def _masked_mean(x, mask):
 
 
 def passes_filter(batch, config: Config):
-    """1[transition_logp > ε'_th]."""
+    """1[transition_logp > ε'_th], or a control's choice of rows (`main_columns`)."""
+    if config.filter_by != "learned":
+        return batch["filter_pass"] > 0.5
     return batch["transition_logp"] > config.filter_threshold
 
 
 def td_weights(batch, config: Config):
-    """Per-row weight of the TD error: the supported value optimization's filter and λ_transition."""
-    is_target = (batch["domain"] == TARGET).astype(jnp.float32)
+    """Per-row weight of the TD error: the supported value optimization's filter."""
     if config.value_on_target:
-        return is_target
-    weight = is_target + config.transition_weight * (1.0 - is_target)
-    return weight * passes_filter(batch, config) if config.filter else weight
+        return (batch["domain"] == TARGET).astype(jnp.float32)
+    return passes_filter(batch, config).astype(jnp.float32) if config.filter else jnp.ones(batch["domain"].shape, jnp.float32)
+
+
+def main_columns(config: Config, rows, data, env, seed) -> dict:
+    """`filter_pass` for the filter's controls, which change only which source rows pass; target
+    rows keep the ensemble's verdict:
+
+    - "oracle": the source rows with the smallest true mismatch (`bosa.data.oracle`, in D_mix std
+      units), as many as the ensemble passes, so both cut the same share;
+    - "oracle-tolerance": the source rows whose mismatch is within the filter's tolerance with an
+      exact decoder mean (`oracle.filter_tolerance`): the best any learned filter could do;
+    - "random": as many source rows as the ensemble passes, drawn at random (seeded by the run).
+
+    A source row whose state the oracle cannot restore keeps the ensemble's verdict, so "oracle"
+    and "learned" differ only on rows whose truth is known."""
+    if not uses_filter(config) or config.filter_by == "learned":
+        return {}
+    passed = np.asarray(rows["transition_logp"]) > config.filter_threshold
+    source = data.domain == SOURCE
+    if config.filter_by == "random":
+        chosen = np.random.default_rng([seed, 0xF17E]).permutation(np.flatnonzero(source))[: passed[source].sum()]
+        return {"filter_pass": _rows(len(data), ~source & passed, chosen)}
+    truth = oracle.cached(data, env, fingerprint(data))
+    mismatch = oracle.squared_mismatch(data, truth, data.normalization()[1])
+    known = source & truth.restorable
+    keep = ~known & passed
+    if config.filter_by == "oracle-tolerance":
+        tolerance = oracle.filter_tolerance(data.obs_dim, config.kl_weight, config.filter_threshold)
+        return {"filter_pass": _rows(len(data), keep, np.flatnonzero(known & (mismatch <= tolerance)))}
+    ranked = np.flatnonzero(known)[np.argsort(mismatch[known], kind="stable")]
+    return {"filter_pass": _rows(len(data), keep, ranked[: passed[known].sum()])}
+
+
+def _rows(n: int, mask: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """float32 [n]: 1 where `mask` or at `index`."""
+    out = mask.astype(np.float32)
+    out[index] = 1.0
+    return out
 
 
 def value_bound(params, td3: common.TD3State, batch, q, kept):

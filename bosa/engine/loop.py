@@ -112,6 +112,8 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
         for index, phase in enumerate(phases):
             reuse_key = reuse.next_key(reuse_key, index, phase) if phase.name != "main" else None
             run.spec = dataclasses.replace(spec, pretrained=dict(pretrained))
+            if phase.name == "main" and algo.main_columns is not None:
+                _add_main_columns(run, data, column_stats)
             state = _phase(run, phase, resuming, reuse_key, reused, copyable, phases_from, column_stats)
             pretrained[phase.name] = state
     evals = rundir.CsvLog.read(out / "evals.csv")
@@ -193,6 +195,16 @@ def _add_columns(run: Run, phase: api.Phase, state, key, ckpt: Path, finished: b
     run.bar.log(f"{phase.name}: columns {json.dumps(column_stats[phase.name])}")
     run.data = {**run.data, **jax.device_put(columns)}
     return state
+
+
+def _add_main_columns(run: Run, data: Dataset, column_stats: dict):
+    """The algorithm's host-side columns for the main phase (`api`'s ``main_columns``)."""
+    columns = run.algo.main_columns(run.config, run.data, data, run.env, run.seed)
+    if columns:
+        column_stats.update(rundir.column_summary("main", columns, run.domain))
+        checkpoint.atomic_write_json(run.out / "columns.json", column_stats)
+        run.bar.log(f"main: columns {json.dumps(column_stats['main'])}")
+        run.data = {**run.data, **jax.device_put(columns)}
 
 
 def _due(start: int, step: int, every: int) -> bool:
