@@ -43,7 +43,7 @@ Defaults (`Config`; the appendix, "Dataset and Hyper-parameters"): the TD3 base 
 dropout 0.1; SPOT's policy term with λ per task (0.1 otherwise); exp(ε'_th) = 0.2 (the grid's
 strictest); the literal value bound with w_cons = 0.01; an ensemble of 5, L = 10; both CVAEs
 750-750, latent 2·dim, β = kl_weight = 0.5, Adam 1e-3, batch 256, 10⁵ steps. The Lagrangian's:
-λ_policy = 0.1, η = 1e-3, exp(ε_th) = 0.5 (outside the paper's grid: docs/validation.md), ξ = 0.05
+λ_policy = 0.1, η = 1e-3, exp(ε_th) = 0.5 (outside the grid, loose in ELBO units: below), ξ = 0.05
 (e.g. 5% of the states one nat under ε_th). The paper's grid: λ_policy and λ_transition ∈ {0.1,
 0.01, 0.05, 0.5, 0.12, 0.15, 0.2}; exp(ε_th), exp(ε'_th) ∈ {0.01, 0.1, 0.08, 0.2}; ensemble size
 ∈ {5, 1}; w_cons ∈ {0, 0.1, 0.01}. λ_transition has no counterpart in the paper's equations: here
@@ -51,13 +51,9 @@ it weights the filtered TD term on source rows (default 1, the equation as writt
 log-likelihood is in normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so
 log T̂ ≤ 0.12 per state dim.
 
-Why w_cons = 0.01, the grid's smaller nonzero weight: of the grid's weights and the two bounded
-forms above, it is the only one at least level with w_cons = 0.1 on both development tasks
-(docs/validation.md). On walker2d-joint the filter cuts most of the source; the literal bound
-sinks Q on the cut rows to -3·10⁴ to -9·10⁴ at 0.1 and to -5·10³ to -2·10⁴ at 0.01, where the
-data's values are in the hundreds, and 0, "passed" and "cql" let Q diverge upward. exp(ε'_th)
-stays the grid's strictest 0.2: at w_cons = 0.1 the looser 0.08 and 0.1 gain on walker2d-joint and
-lose at the final evaluation on hopper-mass; at 0.01, 0.1 loses 43 points on walker2d-joint (3 seeds).
+Why w_cons = 0.01 and exp(ε'_th) = 0.2, both in the paper's grid: among the grid's weights and
+thresholds and the two bounded forms above, they are what the development tasks
+(`sweeps/development.toml`) pick; docs/validation.md gives the ledger cells behind the choice.
 
 Units of the Lagrangian: with β = 0.5 and a latent of 2·d (d = dim a), elbo = -4d · ℓ + 0.12d.
 So its λ weighs the constraint 4d times (12× on hopper) as much as SPOT's λ weighs ℓ (λ fixed at
