@@ -21,7 +21,7 @@ Its three parts, each a piece of this file:
 Cross-domain transfer as in the paper: the prior from the source domain and the model from the
 target (`--set prior_rows=source --set model_rows=target`); the defaults (prior on all rows,
 model on target rows) work with and without a source. With a source, set `prior_rows=source`
-(docs/validation.md compares the two).
+(the paper's cross-domain recipe).
 
 Simplifications (documented departures): the advantage is a TD(0) estimate (AWR uses TD(λ)
 returns of whole trajectories; the engine's batches are single transitions); the prior is a
