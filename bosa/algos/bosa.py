@@ -26,9 +26,8 @@ TD3 (`common`), trained on D_mix = D_target ∪ D_source:
      states under ε_th are pulled back; the slack ξ gives the constraint an interior (Slater's
      condition), so c turns positive and λ falls once the mean shortfall is under ξ.
 4. Supported value optimization (Eq. 5):
-       E_mix[w · 1[transition_logp > ε'_th] · δ(Q)] + w_cons · B(Q),
-   δ the TD3 squared TD error, w = 1 on target rows and λ_transition on source rows, and the
-   value bound B by `value_bound` (both critics, summed):
+       E_mix[1[transition_logp > ε'_th] · δ(Q)] + w_cons · B(Q),
+   δ the TD3 squared TD error and the value bound B by `value_bound` (both critics, summed):
    - "literal" (Eq. 5 as written): B = E_source[Q(s, a)]. Linear in Q: on the source rows the
      filter cuts, no TD term holds Q up, so nothing bounds it there.
    - "passed": B = E_source[Q(s, a) | the row's TD term is kept], so every row pushed down is
@@ -46,10 +45,14 @@ strictest); the literal value bound with w_cons = 0.01; an ensemble of 5, L = 10
 λ_policy = 0.1, η = 1e-3, exp(ε_th) = 0.5 (outside the grid, loose in ELBO units: below), ξ = 0.05
 (e.g. 5% of the states one nat under ε_th). The paper's grid: λ_policy and λ_transition ∈ {0.1,
 0.01, 0.05, 0.5, 0.12, 0.15, 0.2}; exp(ε_th), exp(ε'_th) ∈ {0.01, 0.1, 0.08, 0.2}; ensemble size
-∈ {5, 1}; w_cons ∈ {0, 0.1, 0.01}. λ_transition has no counterpart in the paper's equations: here
-it weights the filtered TD term on source rows (default 1, the equation as written). The filter's
-log-likelihood is in normalized-state units with SPOT's decoder std sqrt(kl_weight/4), so
-log T̂ ≤ 0.12 per state dim.
+∈ {5, 1}; w_cons ∈ {0, 0.1, 0.01}. λ_transition has no counterpart in the paper's equations, so
+the filtered TD term is unweighted, as written. The filter's log-likelihood is in normalized-state
+units with SPOT's decoder std sqrt(kl_weight/4), so log T̂ ≤ 0.12 per state dim.
+
+The filter's controls (`filter_by`, `main_columns`) replace the ensemble's choice of source rows
+by the true mismatch of each row in the target simulator (`bosa.data.oracle`) or by chance, so a
+run says whether the filter keeps the right rows: "oracle" and "random" keep as many as the
+ensemble, "oracle-tolerance" those a filter with an exact decoder mean would keep.
 
 Why w_cons = 0.01 and exp(ε'_th) = 0.2, both in the paper's grid: among the grid's weights and
 thresholds and the two bounded forms above, they are what the development tasks
