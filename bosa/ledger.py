@@ -221,8 +221,12 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
         "tier": record["train"].get("tier", "paper"), "commit": commit or code_commit(), "data_sha256": record["data"]["sha256"],
         "machine": provenance.machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
+    if (run_dir / "filter.json").exists():  # BOSA's filter audit (`bosa.filter_audit`)
+        summary["filter"] = json.loads((run_dir / "filter.json").read_text())
     cell.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_dir / "evals.csv", cell / "evals.csv")
+    if (run_dir / "filter.png").exists():
+        shutil.copyfile(run_dir / "filter.png", cell / "filter.png")
     record.pop("command", None)  # the command line names this machine's paths
     checkpoint.atomic_write_json(cell / "config.json", record)
     checkpoint.atomic_write_json(cell / "summary.json", summary)

@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from bosa import algos, data, engine, envs, zoo
+import numpy as np
+
+from bosa import algos, data, engine, envs, filter_audit, zoo
 from bosa import ledger as bosa_ledger
 from bosa.algos import api
 from bosa.engine import plan
@@ -103,10 +105,19 @@ def run(
     mixed = load_mixed() if mixed is None else mixed
     info = {"target": target, "target_fraction": target_fraction, "subset_seed": 0, "sources": list(sources)}
     engine.train(algorithm, mixed, env, out, config, train_cfg, seed, resume, progress, info, reuse_phases, phases_from)
+    if filter_audit.write_for_run(out, mixed, env, seed, _outside(tgt, target_fraction)) is not None:
+        print(f"filter audit: {out / 'filter.json'}, {out / 'filter.png'}", file=sys.stderr)
     if ledger is not None:
         summary = bosa_ledger.write(out, bosa_ledger.cell_dir(ledger, seed), wanted, commit)
         print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} (final score {summary['final_score']:.1f})", file=sys.stderr)
     return out
+
+
+def _outside(tgt, target_fraction: float):
+    """The target rows outside the run's subset (None when it trains on all of them)."""
+    if target_fraction >= 1:
+        return None
+    return tgt.take(np.setdiff1d(np.arange(len(tgt)), tgt.subset_index(target_fraction, 0)))
 
 
 def _data_work(target: str, target_fraction: float, sources: Sequence[str], tgt, files: dict) -> tuple[list[tuple[str, int]], int]:

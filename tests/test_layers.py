@@ -20,7 +20,7 @@ FLOORS = [
     {"reuse"},
     {"zoo"},  # zoo names, SAC behavior policies, collection
     {"engine"},
-    {"ledger"},
+    {"ledger", "filter_audit"},
     {"train", "report", "render"},
     {"sweep", "bench", "ledger_report"},
     {"demo"},  # prints the results ledger's numbers beside its own
