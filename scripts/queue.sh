@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # Work the queue (scripts/queue.txt) on one core, resumably. Every session starts both cores so:
 #   mkdir -p ~/.cache/bosa && for c in 0 1; do nohup scripts/queue.sh $c >> ~/.cache/bosa/queue-core$c.log 2>&1 & done
+# (`runs/` is then a link to $BOSA_DATA/runs.)
 # A line ends when its command exits; a failed line is logged and the next one starts. The queue
 # is read again after each line, so an edit to queue.txt takes effect at the next line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 CORE="${1:?usage: scripts/queue.sh CORE}"
+# Run folders (checkpoints) live beside the datasets, which outlast a fresh checkout of the tree.
+data="${BOSA_DATA:-$HOME/.cache/bosa}"
+mkdir -p "$data/runs"
+[ -e runs ] || ln -s "$data/runs" runs
 done_lines=()
 while :; do
   next=""
