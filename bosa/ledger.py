@@ -56,7 +56,7 @@ def policies(names) -> dict:
     from bosa.zoo import collect
 
     named = [n for n in names if isinstance(n, str) and not is_augmentation(n) and zoo.is_name(n)]
-    return {n: collect.policy_tag(*collect.parse_name(n)).removeprefix("-policies") for n in named}
+    return {n: collect.name_tag(n).removeprefix("-policies") for n in named}
 
 
 SAME_RUN = ("algo", "target", "target_fraction", "sources", "seed", "env", "policies")  # and the settings

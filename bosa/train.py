@@ -124,7 +124,7 @@ def _data_work(target: str, target_fraction: float, sources: Sequence[str], tgt,
     """(the zoo datasets to build first, with their transitions; about how many rows D_mix holds)."""
     named = [s for s in (target, *sources) if not data.is_augmentation(s) and zoo.is_name(s)]
     builds = [(s, n) for s in dict.fromkeys(named) if (n := collect.to_build(s))]
-    size = lambda s: collect.default_size(*collect.parse_name(s))
+    size = collect.size_of
     target_rows = round(target_fraction * (len(tgt) if tgt is not None else size(target)))
     rows = [target_rows if data.is_augmentation(s) else len(files[s]) if s in files else size(s) for s in sources]
     return builds, target_rows + sum(rows)

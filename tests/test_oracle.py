@@ -92,3 +92,19 @@ def test_the_filter_controls_change_only_which_source_rows_pass():
         else:
             assert 0 < (passed & ~learned & source).sum() < source.sum()
     assert bosa_algo.main_columns(config, {"transition_logp": logp}, mixed, "hopper", 0) == {}
+
+
+def test_a_source_of_the_targets_behavior_builds_from_its_name_with_its_mismatch_on_the_card():
+    name = "hopper-friction=2-medium@hopper"
+    assert collect.parse_name(name) == ("hopper-friction=2", "medium") and collect.behavior_of(name) == "hopper"
+    assert collect.name_tag(name) == collect.name_tag("hopper-medium")  # hopper's own medium policy
+    ds = collect.load_named(name, size=1500)
+    card = ds.metadata
+    assert card["env"] == "hopper-friction=2" and card["behavior"] == "hopper"
+    assert card["policy"][0]["file"] == "hopper/medium.npz"
+    truth = oracle.true_next(ds, "hopper")
+    sq = oracle.squared_mismatch(ds, truth, ds.normalization()[1])
+    assert card["oracle"]["mean"] == pytest.approx(float(sq[truth.restorable].mean())) and card["oracle"]["mean"] > 1e-3
+    with pytest.raises(UserError, match="another env"):
+        collect.parse_name("hopper-medium@walker2d")
+    assert "oracle" not in collect.load_named("hopper-medium", size=500).metadata  # its own env: nothing to measure

@@ -28,7 +28,12 @@ holding the sha256 of every file; a file whose hash does not match is refused.
   How close the result is to the real buffer is measured at export (episode returns, reward
   per step, state statistics) and stored in the manifest as ``replay.closeness``.
 
-Datasets (`build`, `make`, `load_named`): ``VARIANT-QUALITY`` with quality in `QUALITIES`.
+Datasets (`build`, `make`, `load_named`): ``VARIANT-QUALITY`` with quality in `QUALITIES`, or
+``VARIANT-QUALITY@BEHAVIOR``: collected in VARIANT by the shipped policies of zoo variant
+BEHAVIOR (e.g. ``hopper-friction=2-medium@hopper``, hopper's own medium policy in a shifted env),
+a source whose behavior is the target's and whose dynamics alone differ; it costs rollouts only.
+A dataset of a shifted env carries on its card the oracle's mismatch to its base env's dynamics
+(`bosa.data.oracle`).
 Actions are sampled from the tanh-Gaussian policy (as SAC collected its data); `random` is
 uniform in the action box. Many envs run at once with one batched policy call per step;
 episodes are appended in completion order, and the last one is cut to the requested size and
@@ -51,6 +56,8 @@ import numpy as np
 
 import bosa
 from bosa import checkpoint, envs
+from bosa.algos.bosa import Config as BOSA  # its filter's tolerance on a dataset's card
+from bosa.data import oracle
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.errors import UserError
 from bosa.evaluate import evaluate, normalized_score
@@ -103,13 +110,28 @@ def sha256(path: Path) -> str:
 
 
 def parse_name(name: str) -> tuple[str, str]:
-    """``'hopper-mass-medium-replay'`` -> (``'hopper-mass'``, ``'medium-replay'``)."""
+    """``'hopper-mass-medium-replay'`` -> (``'hopper-mass'``, ``'medium-replay'``), the env the rows
+    come from and the quality; a ``@BEHAVIOR`` suffix (`behavior_of`) is checked and dropped."""
+    body, at, behavior = name.partition("@")
     for q in QUALITIES:
-        if name.endswith("-" + q):
-            variant = name[: -len(q) - 1]
-            envs.parse_variant(variant)
+        if body.endswith("-" + q):
+            variant = body[: -len(q) - 1]
+            base = envs.parse_variant(variant)[0]
+            if at and envs.parse_variant(behavior)[0] != base:
+                raise UserError(f"dataset name '{name}': the behavior '{behavior}' acts in another env than '{variant}'")
             return variant, q
-    raise UserError(f"dataset name '{name}' must be VARIANT-QUALITY with quality one of {', '.join(QUALITIES)}")
+    raise UserError(f"dataset name '{name}' must be VARIANT-QUALITY[@BEHAVIOR] with quality one of {', '.join(QUALITIES)}")
+
+
+def behavior_of(name: str) -> str:
+    """The zoo variant whose shipped policies collect dataset `name`: the one after ``@``, else its own."""
+    variant, _ = parse_name(name)
+    return name.partition("@")[2] or variant
+
+
+def name_tag(name: str) -> str:
+    """`policy_tag` of the policies that collect dataset `name`."""
+    return policy_tag(behavior_of(name), parse_name(name)[1])
 
 
 def manifest(variant: str, root: Path | None = None) -> dict | None:
@@ -127,18 +149,24 @@ def policy_tag(variant: str, quality: str) -> str:
 
 
 def cache_path(name: str, size: int, seed: int) -> Path:
-    tag = policy_tag(*parse_name(name))
+    tag = name_tag(name)
     return datasets_dir() / name / f"size{size}-seed{seed}{tag}.npz"
 
 
-def default_size(variant: str, quality: str) -> int:
+def default_size(variant: str, quality: str, behavior: str | None = None) -> int:
+    """D4RL's sizes; medium-replay holds the true buffer of the `behavior`'s run (default: the variant's)."""
     if variant == "a1" and quality != "medium-replay":
         return A1_TARGET_SIZE
     if quality == "medium-expert":
         return 2 * D4RL_SIZE
     if quality == "medium-replay":
-        return _require_manifest(variant)["replay"]["size"]  # the true buffer's size, as in D4RL
+        return _require_manifest(behavior or variant)["replay"]["size"]  # the true buffer's size, as in D4RL
     return D4RL_SIZE
+
+
+def size_of(name: str) -> int:
+    """The default size of dataset `name`."""
+    return default_size(*parse_name(name), behavior_of(name))
 
 
 def list_names() -> list[dict]:
@@ -307,7 +335,8 @@ def build(name: str, size: int | None = None, seed: int = 0, progress=None) -> D
     """Materialize a dataset in memory (no cache); see the module docstring. `progress(transitions,
     episodes)` hears of every finished episode, counted over the whole dataset."""
     variant, quality = parse_name(name)
-    size = size or default_size(variant, quality)
+    behavior = behavior_of(name)
+    size = size or size_of(name)
     if size < 2:
         raise UserError(f"--size must be at least 2, got {size}")
     t0 = time.time()
@@ -321,23 +350,23 @@ def build(name: str, size: int | None = None, seed: int = 0, progress=None) -> D
     if quality == "random":
         collect_part(None, size)
     elif quality in ("medium", "expert"):
-        collect_part(load_policy(variant, f"{quality}.npz"), size)
-        policies.append(_policy_ref(variant, f"{quality}.npz"))
+        collect_part(load_policy(behavior, f"{quality}.npz"), size)
+        policies.append(_policy_ref(behavior, f"{quality}.npz"))
     elif quality == "medium-expert":  # exactly medium(size/2) followed by expert(size/2), as D4RL
         half = size // 2
         for q, n in (("medium", half), ("expert", size - half)):
-            collect_part(load_policy(variant, f"{q}.npz"), n)
-            policies.append(_policy_ref(variant, f"{q}.npz"))
+            collect_part(load_policy(behavior, f"{q}.npz"), n)
+            policies.append(_policy_ref(behavior, f"{q}.npz"))
     else:  # medium-replay: the random phase, then K snapshots each collecting its share
-        rep = _require_manifest(variant)["replay"]
+        rep = _require_manifest(behavior)["replay"]
         counts = _split(size, [s["fraction"] for s in rep["segments"]])
         for j, (seg, n) in enumerate(zip(rep["segments"], counts)):
             if n == 0:
                 continue
-            params = None if seg["file"] is None else load_policy(variant, seg["file"])
+            params = None if seg["file"] is None else load_policy(behavior, seg["file"])
             collect_part(params, n, segment=j)
             if seg["file"] is not None:
-                policies.append({**_policy_ref(variant, seg["file"]), "transitions": n, "step": seg["step"]})
+                policies.append({**_policy_ref(behavior, seg["file"]), "transitions": n, "step": seg["step"]})
     arrays = {k: np.concatenate([p["arrays"][k] for p in parts]) for k in FIELDS}
     returns = [r for p in parts for r in p["episode_returns"]]
     base, _ = envs.parse_variant(variant)
@@ -347,6 +376,7 @@ def build(name: str, size: int | None = None, seed: int = 0, progress=None) -> D
         "base_env": envs.BASE_ENVS[base],
         "shift": envs.describe(variant),
         "quality": quality,
+        "behavior": behavior,
         "policy": policies or "uniform random actions",
         "actions": "sampled from the tanh-Gaussian policy" if policies else "uniform in the action box",
         "returns": _returns_summary(returns),
@@ -363,8 +393,13 @@ def build(name: str, size: int | None = None, seed: int = 0, progress=None) -> D
         "seconds": round(time.time() - t0, 2),
     }
     if quality == "medium-replay":
-        card["approximation"] = _require_manifest(variant)["replay"]["note"]
-    return Dataset(**arrays, metadata=card)
+        card["approximation"] = _require_manifest(behavior)["replay"]["note"]
+    ds = Dataset(**arrays, metadata=card)
+    if variant != base and base in oracle.RESTORABLE:  # how far the rows are from the base env's dynamics
+        truth = oracle.true_next(ds, base)
+        tolerance = oracle.filter_tolerance(ds.obs_dim, BOSA.kl_weight, BOSA.filter_threshold)
+        card["oracle"] = {"target_env": base, "units": "this dataset's state std", **oracle.summary(oracle.squared_mismatch(ds, truth, ds.normalization()[1]), truth.restorable, tolerance)}
+    return ds
 
 
 def _split(size: int, fractions) -> list[int]:
@@ -390,8 +425,8 @@ def to_build(name: str, size: int | None = None, seed: int = 0) -> int:
     without behavior policies is refused here, before any work."""
     variant, quality = parse_name(name)
     if quality != "random":
-        _require_manifest(variant)
-    size = size or default_size(variant, quality)
+        _require_manifest(behavior_of(name))
+    size = size or size_of(name)
     return 0 if cache_path(name, size, seed).exists() else size
 
 
@@ -401,7 +436,7 @@ def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
     from bosa import rates
     from bosa.progress import Progress
 
-    size = size or default_size(*parse_name(name))
+    size = size or size_of(name)
     path = cache_path(name, size, seed)
     if not to_build(name, size, seed):
         return path
