@@ -136,13 +136,17 @@ def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tol
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    shown = []
     for value, name, colour in ((SOURCE, "source", "tab:orange"), (TARGET, "target", "tab:blue")):
         rows = _sample(np.flatnonzero((domain == value) & restorable), seed + value)[:4000]
+        shown.append(logp[rows])
         ax.scatter(np.maximum(mismatch[rows], 1e-12), logp[rows], s=3, alpha=0.4, color=colour, label=f"{name} rows", rasterized=True)
+    low = np.percentile(np.concatenate(shown), 1) if sum(map(len, shown)) else threshold
+    ax.set_ylim(bottom=max(low, threshold - 40))  # the threshold's neighbourhood, not the far tail
     ax.axhline(threshold, color="k", lw=1, ls="--", label="filter threshold ε'")
     ax.axvline(tolerance, color="tab:red", lw=1, ls=":", label="tolerance of an exact decoder")
     ax.set_xscale("log")
-    ax.set_xlabel("true mismatch Σ((s' − s'*)/std)² in the target env (oracle)")
+    ax.set_xlabel("true mismatch Σ((s' − s'*)/std)² in the target env (oracle; 10⁻¹² and below at the left)")
     ax.set_ylabel("filter's min-ensemble log T̂(s'|s,a)")
     ax.set_title("What the filter sees against what the simulator knows")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, markerscale=3)
