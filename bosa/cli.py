@@ -293,7 +293,8 @@ def sweep_cmd(
     next_: int = typer.Option(None, "--next", help="train only the next N cells (a task at a seed) not yet done, seed-major"),
 ):
     """Train every run of a spec (skipping finished ones, resuming partial ones), then report."""
-    from bosa import report, sweep
+    from bosa import sweep
+    from bosa.results import reports
 
     if dry_run:
         out, runs = sweep.load(spec, tier, ledger)
@@ -308,7 +309,7 @@ def sweep_cmd(
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     out = sweep.run(spec, backend, workers, tuple(only), console.print, address, cpus, gpus, tuple(seed), tier, ledger, next_, tuple(task))
     if any(out.rglob("config.json")):  # a sweep whose runs were all in the ledger trained nothing here
-        _print_report(*report.write(out))
+        _print_report(*reports.write_runs(out))
 
 
 def _print_report(rows: list[dict], root: Path):
@@ -332,13 +333,14 @@ def report_cmd(
 ):
     """Tables (markdown, LaTeX) and learning curves of every run below RUNS_DIRS, grouped over seeds.
     A ledger folder gets a report per suite: the paper's tables, bootstrap aggregates and figures."""
-    from bosa import ledger, ledger_report, report
+    from bosa.results import ledger, reports
+    from bosa.results import readme as results_readme
 
     if readme is not None:
-        changed = ledger_report.update_readme(readme, runs_dirs[0])
+        changed = results_readme.update(readme, runs_dirs[0])
         console.print(f"{readme}: results block {'rewritten' if changed else 'up to date'}")
     ledgers = [d for d in runs_dirs if ledger.cells(d)]
-    for folder, rows in (item for d in ledgers for item in ledger_report.write(d).items()):
+    for folder, rows in (item for d in ledgers for item in reports.write_ledger(d).items()):
         table = Table(title=f"{folder}: final D4RL-normalized score, mean ± std (number of seeds)")
         for col in rows[0]:
             table.add_column(col, no_wrap=col == "task", overflow="fold")
@@ -348,7 +350,7 @@ def report_cmd(
         console.print(f"written: {folder / 'report.md'}, {folder / 'report.tex'} and its PNGs")
     others = [d for d in runs_dirs if d not in ledgers and (readme is None or d != runs_dirs[0])]
     if others:
-        _print_report(*report.write(*others, last=last))
+        _print_report(*reports.write_runs(*others, last=last))
 
 
 @app.command("bench")

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bosa import algos, engine, report
+from bosa import algos, engine
 from bosa.data import mix
+from bosa.results import figures, readme, tables
 from bosa.zoo import collect
 
 
@@ -100,7 +101,7 @@ def run(out: Path = Path("runs/demo"), cfg: DemoConfig = DemoConfig(), console=N
         )
     console.print(table)
     path = out / "learning_curves.png"
-    report.plot(results, path, f"{cfg.env}: 10% target + {cfg.source} source (short budget)")
+    figures.learning_curves(results, path, f"{cfg.env}: 10% target + {cfg.source} source (short budget)")
     console.print(f"learning curves: {path}")
     console.print(
         "This budget shows the pipeline, not the paper's effect: BOSA's transition ensemble and critics need far more "
@@ -112,11 +113,9 @@ def run(out: Path = Path("runs/demo"), cfg: DemoConfig = DemoConfig(), console=N
 
 def _print_ledger(console, root: Path = LEDGER):
     """The results ledger's development-task numbers (bosa's own, at a full tier), beside the demo's."""
-    from bosa import ledger_report
-
-    dev, rows = ledger_report.development(root) if root.is_dir() else ([], [])
+    dev, rows = readme.development(root) if root.is_dir() else ([], [])
     if not rows:
         console.print(f"The results ledger ({root}) holds no development-task runs here; `bosa report results` shows it where it does.")
         return
-    console.print(f"The results ledger ({root}), {ledger_report.caption(dev, 'final score on the development tasks')}", soft_wrap=True)
-    console.print(report.markdown(rows), markup=False)
+    console.print(f"The results ledger ({root}), {tables.caption(dev, 'final score on the development tasks')}", soft_wrap=True)
+    console.print(tables.markdown(rows), markup=False)

@@ -13,7 +13,7 @@ import json
 import os
 from pathlib import Path
 
-from bosa import checkpoint
+from bosa import atomic
 from bosa.paths import data_root
 
 COLLECT = "collect"  # dataset transitions/s (`bosa.zoo.collect.make`)
@@ -101,6 +101,6 @@ def record(key: str, count: float, seconds: float, cold: bool = False) -> None:
     if not (count > 0 and seconds > 0) or (cold and seconds < COLD_MIN_S):
         return
     try:
-        checkpoint.atomic_write_json(path(), {**measured(), key: round(count / seconds, 3)})
+        atomic.write_json(path(), {**measured(), key: round(count / seconds, 3)})
     except OSError:
         pass  # a read-only data folder costs the next plan its estimate, never the run

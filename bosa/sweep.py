@@ -46,9 +46,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bosa import ledger, runlock
+from bosa import runlock
 from bosa.errors import UserError
-from bosa.report import step_label
+from bosa.results import ledger
+from bosa.results.tables import step_label
 
 RUN_KEYS = {"algo", "target", "target_fraction", "sources", "env", "steps", "set", "seeds", "data", "tasks"}
 TASK_KEYS = {"target", "target_fraction", "sources", "env"}
@@ -119,7 +120,7 @@ class Run:
         return ", ".join(parts) + evaluated
 
     def request(self) -> dict:
-        """What the ledger compares (`bosa.ledger.request`), as `bosa train` builds it."""
+        """What the ledger compares (`bosa.results.ledger.request`), as `bosa train` builds it."""
         sets = [*self.sets, f"steps={self.steps}"] if self.steps is not None else list(self.sets)
         return ledger.request(self.algo, self.target, self.target_fraction, self.sources, sets, self.tier, self.seed, self.env)
 

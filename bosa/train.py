@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Sequence
 
 from bosa import algos, data, engine, envs, zoo
-from bosa import ledger as bosa_ledger
 from bosa.algos import api
 from bosa.engine import plan
 from bosa.errors import UserError
+from bosa.results import ledger as bosa_ledger
 from bosa.zoo import collect
 
 
@@ -47,7 +47,7 @@ def run(
     `tier` names the phases' budgets (`bosa.engine.tiers`). With `ledger` (a run's folder in the
     results ledger, `results/<tier>/<suite>/<task>/<run>`), a run whose cell already holds it
     is skipped, one that another cell of the tier holds is copied from it, and a finished run is
-    recorded there (`bosa.ledger`)."""
+    recorded there (`bosa.results.ledger`)."""
     stored, base = out / "config.json" if out else None, None
     if resume and algo is None and target is None and stored and stored.exists():
         base = json.loads(stored.read_text())

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bosa import algos, checkpoint, zoo
+from bosa import algos, atomic, checkpoint, zoo
 from bosa.algos import api
 from bosa.algos.transition_filter import transition_logp
 from bosa.engine.config import from_dict
@@ -121,7 +121,7 @@ def main():
             jaccard = f", cut-set Jaccard {row['cut_jaccard']:.3f}" if "cut_jaccard" in row else ""
             print(f"exp(ε'_th) {g:g}: target pass {rates(row['target_pass'])}, source pass {rates(row['source_pass'])}{jaccard}")
     if a.json:
-        checkpoint.atomic_write_json(a.json, result)
+        atomic.write_json(a.json, result)
 
 
 if __name__ == "__main__":

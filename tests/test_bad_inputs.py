@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bosa import checkpoint, cli
+from bosa import atomic, cli
 from bosa.data import Dataset, save, validate
 from bosa.engine import rundir
 from hopper_controller import rollouts
@@ -219,7 +219,7 @@ def test_a_failed_checkpoint_write_leaves_no_temp_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "fsync", full)
     with pytest.raises(OSError, match="No space left"):
-        checkpoint.atomic_write_bytes(tmp_path / "checkpoints" / "main.ckpt", b"x" * 100)
+        atomic.write_bytes(tmp_path / "checkpoints" / "main.ckpt", b"x" * 100)
     assert list((tmp_path / "checkpoints").iterdir()) == []
 
 

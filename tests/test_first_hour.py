@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from bosa import algos, cli, data, engine, envs, report
+from bosa import algos, cli, data, engine, envs
 from bosa.data import save
 from bosa import rates
 from bosa.engine import plan
 from bosa.engine.loop import run_phases
 from bosa.progress import Progress
 from bosa.errors import UserError
+from bosa.results import figures
 from bosa.zoo import collect
 from hopper_controller import rollouts
 
@@ -208,6 +209,6 @@ def test_halfcheetah_builds_quietly_and_leaves_no_mujoco_log(tmp_path, monkeypat
 
 def test_a_single_evaluation_is_drawn_and_labelled(tmp_path):
     one = [{"step": 20, "normalized_mean": 3.0, "normalized_std": 0.5}]
-    assert report.curve_label("td3bc", one) == "td3bc (1 evaluation)" and report.curve_label("td3bc", one * 2) == "td3bc"
-    report.plot({"td3bc": one}, tmp_path / "report.png", "one point")
+    assert figures.curve_label("td3bc", one) == "td3bc (1 evaluation)" and figures.curve_label("td3bc", one * 2) == "td3bc"
+    figures.learning_curves({"td3bc": one}, tmp_path / "report.png", "one point")
     assert (tmp_path / "report.png").stat().st_size > 0

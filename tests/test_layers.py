@@ -10,19 +10,18 @@ from pathlib import Path
 import bosa
 
 FLOORS = [
-    {"errors", "paths"},
-    {"checkpoint", "runlock", "nets", "a1", "progress"},
+    {"errors", "paths", "atomic"},
+    {"checkpoint", "runlock", "nets", "a1", "progress", "plotting"},
     {"rates"},
     {"envs"},  # base envs (a1 among them) and dynamics shifts
     {"evaluate"},
     {"data"},  # Dataset, formats, validation, D_mix's assembly
     {"algos"},  # the contract, shared cores, dynamics models, one file per algorithm
-    {"reuse"},
     {"zoo"},  # zoo names, SAC behavior policies, collection
-    {"engine"},
-    {"ledger"},
-    {"train", "report", "render"},
-    {"sweep", "bench", "ledger_report"},
+    {"engine"},  # the training loop, run folders, plans, and the reuse of finished phases
+    {"results"},  # the ledger, statistics, tables, figures, reports, the README block
+    {"train", "render"},
+    {"sweep", "bench"},
     {"demo"},  # prints the results ledger's numbers beside its own
     {"cli"},
 ]

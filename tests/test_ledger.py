@@ -14,11 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from scipy import stats
+import scipy.stats
 
-from bosa import ledger, ledger_report, sweep, train
+from bosa import sweep, train
 from bosa.data import save
 from bosa.errors import UserError
+from bosa.results import ledger, readme, reports, stats, suites, tables
 from hopper_controller import rollouts
 
 REPO = Path(__file__).parent.parent
@@ -74,7 +75,7 @@ def test_a_cell_holds_the_request_configs_evals_and_summary(results, data_file):
 
 
 def test_the_same_request_is_skipped_and_a_changed_set_is_not(results, data_file, tmp_path, capsys):
-    folder = tmp_path / "bosa"
+    folder = tmp_path / "results" / "paper" / "sensitivity" / "hopper-50pct" / "bosa"  # the search for a copy stays in tmp_path
     shutil.copytree(results / "paper" / "sensitivity" / "hopper-50pct" / "bosa", folder)
     summary = (folder / "seed0" / "summary.json").read_bytes()
     t0 = time.perf_counter()
@@ -174,11 +175,11 @@ def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     request = json.loads((stale / "request.json").read_text())
     (stale / "request.json").write_text(json.dumps({**request, "policies": {"hopper-medium": "0000000000"}}))
     assert ledger.current(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0") and not ledger.current(stale)
-    assert ledger_report.stale(root) == [stale]
-    assert {c.run for cells in ledger_report.suites(root).values() for c in cells} == set(RUNS)
-    assert "Left out, trained on zoo policies exported again since" in ledger_report.readme(root)
+    assert suites.stale(root) == [stale]
+    assert {c.run for cells in suites.suites(root).values() for c in cells} == set(RUNS)
+    assert "Left out, trained on zoo policies exported again since" in readme.render(root)
     (root / "paper" / "sensitivity" / "curves-a-task-no-longer-reported.png").write_bytes(b"")
-    ledger_report.write(root)
+    reports.write_ledger(root)
     assert not (root / "paper" / "sensitivity" / "curves-a-task-no-longer-reported.png").exists()
     assert (root / "paper" / "sensitivity" / "curves-hopper-50pct.png").exists()
     assert "sensitivity/hopper-50pct/spot-old/seed0" not in (root / "paper" / "sensitivity" / "report.md").read_text().split("Left out")[0]
@@ -193,7 +194,7 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change_and_beside_
     for run in ("lam0.5", "lam0.5-cons-0.01"):
         for request in (suite / "hopper-50pct" / run).glob("seed*/request.json"):  # the fixture's bosa runs are BC
             request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
-    rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
+    rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [r["difference"] for r in rows] == [
         "BOSA − SPOT mix",
         "lam0.5 − SPOT mix", "lam0.5 − spot-mix-lam0.5", "lam0.5 − BOSA",
@@ -206,7 +207,7 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change_and_beside_
 
 def test_runs_sort_by_the_numbers_in_their_names():
     names = ["filter-threshold-0p1", "hopper-10pct", "filter-threshold-0p08", "hopper-5pct", "filter-threshold-0p01"]
-    assert sorted(names, key=ledger_report._natural) == [
+    assert sorted(names, key=suites.natural) == [
         "filter-threshold-0p01", "filter-threshold-0p08", "filter-threshold-0p1", "hopper-5pct", "hopper-10pct"]
 
 
@@ -216,7 +217,7 @@ def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, t
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
     summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": [*cell["machine"]["isa"], "amx"]}}))  # another CPU
-    rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
+    rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
     assert rows[1]["mean [95% CI]"] == "data built on another machine"
 
@@ -229,7 +230,7 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
     (root / "paper" / "quadruped" / "filmstrips").mkdir()
     for name, height in (("bosa", 30), ("spot", 20)):
         Image.new("RGB", (120, height), "red").save(root / "paper" / "quadruped" / "filmstrips" / f"{name}.png")
-    reports = ledger_report.write(root)
+    written = reports.write_ledger(root)
     summary = lambda task, run, seed: json.loads((root / "paper" / "sensitivity" / task / run / f"seed{seed}" / "summary.json").read_text())
     for task in TASKS:
         for run in RUNS:
@@ -237,18 +238,18 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
                 x = np.array([summary(task, run, s)[key] for s in (0, 1)])
                 assert f"{x.mean():.1f} ± {x.std():.1f} (2)" in (root / "paper" / "sensitivity" / "report.md").read_text()
             x = np.array([summary(task, run, s)["final_score"] for s in (0, 1)])
-            row = next(r for r in reports[root / "paper" / "sensitivity"] if r["task"] == task)
+            row = next(r for r in written[root / "paper" / "sensitivity"] if r["task"] == task)
             assert row[run] == f"{x.mean():.1f} ± {x.std():.1f} (2)"
-    assert [r["task"] for r in reports[root / "paper" / "table1"]] == ["hopper-50pct", "hopper-100pct"]
-    assert list(reports[root / "paper" / "table1"][0]) == ["task", "SPOT mix", "BOSA"]  # the paper's column order
+    assert [r["task"] for r in written[root / "paper" / "table1"]] == ["hopper-50pct", "hopper-100pct"]
+    assert list(written[root / "paper" / "table1"][0]) == ["task", "SPOT mix", "BOSA"]  # the paper's column order
     md = (root / "paper" / "sensitivity" / "report.md").read_text()
     assert "tier paper, 20 updates" in md and "| P(BOSA > SPOT mix) | 2 |" in md and "IQM [95% CI]" in md
     assert "\\begin{tabular}" in (root / "paper" / "table1" / "report.tex").read_text()
-    rows = ledger_report.paired_differences(ledger_report.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1")
+    rows = tables.paired_differences(suites.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1")
     assert [(r["task"], r["difference"], r["seeds"]) for r in rows] == [(t, "BOSA − SPOT mix", "2") for t in TASKS]
     d = np.array([summary("hopper-50pct", "bosa", s)["final_score"] - summary("hopper-50pct", "spot-mix", s)["final_score"] for s in (0, 1)])
     assert rows[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "BOSA − SPOT mix" in (root / "paper" / "table1" / "report.md").read_text()
-    last = ledger_report.paired_differences(ledger_report.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1", "last_k_mean")
+    last = tables.paired_differences(suites.suites(root / "paper" / "table1")[root / "paper" / "table1"], "table1", "last_k_mean")
     d = np.array([summary("hopper-50pct", "bosa", s)["last_k_mean"] - summary("hopper-50pct", "spot-mix", s)["last_k_mean"] for s in (0, 1)])
     assert last[0]["mean [95% CI]"].startswith(f"{d.mean():.1f} [") and "The same differences of the mean of the last" in (root / "paper" / "table1" / "report.md").read_text()
     q = np.array([summary("hopper-50pct", "spot-mix", s)["last_metrics"]["q"] for s in (0, 1)])
@@ -263,35 +264,35 @@ def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):
 
 
 def test_bootstrap_cis_hold_their_estimates_and_are_reproducible(results):
-    (cells,) = ledger_report.suites(results).values()
-    scores = ledger_report.values(cells)
+    (cells,) = suites.suites(results).values()
+    scores = suites.values(cells)
     groups = [(scores[t, "bosa"],) for t in TASKS]
-    pooled = lambda groups: ledger_report.iqm(np.concatenate([a for (a,) in groups]))
-    point, lo, hi = ledger_report.bootstrap(pooled, groups)
-    assert lo <= point <= hi and ledger_report.bootstrap(pooled, groups) == (point, lo, hi)
+    pooled = lambda groups: stats.iqm(np.concatenate([a for (a,) in groups]))
+    point, lo, hi = stats.bootstrap(pooled, groups)
+    assert lo <= point <= hi and stats.bootstrap(pooled, groups) == (point, lo, hi)
     pairs = [(scores[t, "bosa"], scores[t, "spot-mix"]) for t in TASKS]
-    poi = lambda groups: np.mean([ledger_report.improvement(x, y) for x, y in groups])
-    point, lo, hi = ledger_report.bootstrap(poi, pairs)
+    poi = lambda groups: np.mean([stats.improvement(x, y) for x, y in groups])
+    point, lo, hi = stats.bootstrap(poi, pairs)
     assert lo <= point <= hi and 0 <= lo and hi <= 1
     for x, y in pairs:  # P(X > Y) is Mann-Whitney's U over |X||Y|
-        assert ledger_report.improvement(x, y) == pytest.approx(stats.mannwhitneyu(x, y).statistic / (len(x) * len(y)))
+        assert stats.improvement(x, y) == pytest.approx(scipy.stats.mannwhitneyu(x, y).statistic / (len(x) * len(y)))
     x = np.random.default_rng(0).normal(50, 30, 13)
-    assert ledger_report.iqm(x) == pytest.approx(stats.trim_mean(x, 0.25))
-    assert ledger_report.optimality_gap(np.array([50.0, 120.0])) == 25.0
+    assert stats.iqm(x) == pytest.approx(scipy.stats.trim_mean(x, 0.25))
+    assert stats.optimality_gap(np.array([50.0, 120.0])) == 25.0
 
 
 def test_readme_block_is_rendered_from_the_committed_ledger():
-    assert ledger_report.readme_block(REPO / "README.md") == ledger_report.readme(REPO / "results", REPO)
+    assert readme.block(REPO / "README.md") == readme.render(REPO / "results", REPO)
 
 
 def test_update_readme_rewrites_only_its_block(results, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results / "paper" / "sensitivity" / "hopper-50pct", root / "cpu" / "table1" / "hopper-mass-medium")  # as a development task
     path = tmp_path / "README.md"
-    path.write_text(f"# x\n\n## Results\n\n{ledger_report.README_START}\nold\n{ledger_report.README_END}\n\nafter\n")
-    assert ledger_report.update_readme(path, root) and not ledger_report.update_readme(path, root)
-    block = ledger_report.readme_block(path)
-    assert block == ledger_report.readme(root, tmp_path) and "[cpu/table1](results/cpu/table1/report.md)" in block
+    path.write_text(f"# x\n\n## Results\n\n{readme.START}\nold\n{readme.END}\n\nafter\n")
+    assert readme.update(path, root) and not readme.update(path, root)
+    block = readme.block(path)
+    assert block == readme.render(root, tmp_path) and "[cpu/table1](results/cpu/table1/report.md)" in block
     assert "| run | hopper-mass-medium | walker2d-joint-medium |" in block and "| cpu/table1: BOSA |" in block
     assert "| task | SPOT mix | BOSA |" in block  # Table 1 in the paper's column order
     assert path.read_text().startswith("# x\n\n## Results\n\n") and path.read_text().endswith("\n\nafter\n")
@@ -352,7 +353,7 @@ def test_a_request_another_suite_holds_is_copied_not_trained(results, data_file,
     for folder in (root / "paper" / "sensitivity", root / "paper" / "development"):  # as development tasks
         for task in TASKS:
             (folder / task).rename(folder / ("hopper-mass-medium" if task == "hopper-50pct" else "walker2d-joint-medium"))
-    dev, rows = ledger_report.development(root)
+    dev, rows = readme.development(root)
     assert len(dev) == 8 and [r["run"] for r in rows] == ["paper/sensitivity: bosa", "paper/sensitivity: spot-mix"]  # each run once
 
 

@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bosa import algos, engine, report, runlock, sweep
+from bosa import algos, engine, runlock, sweep
 from bosa.data import is_augmentation, save
 from bosa.errors import UserError
+from bosa.results import reports
+from bosa.results.runs import RunResult, mean_curves, summarize
 from bosa.zoo import collect
 from hopper_controller import rollouts
 
@@ -74,7 +76,7 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     assert step == 300.0
     assert runs[0].progress() == f"main 300; eval {score:.1f} at 300" and runs[1].progress().startswith("main 200;")
 
-    rows, root = report.write(out)
+    rows, root = reports.write_runs(out)
     by_name = {r["run"]: r for r in rows}
     assert set(by_name) == {"td3bc", "bc-half"} and by_name["td3bc"]["seeds"] == "2/2 done"
     finals = [_final_scores(r.out)[1] for r in (runs[0], runs[2])]
@@ -90,7 +92,7 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
 
     shared = tmp_path / "other-sweep"  # a second sweep's runs join the report, named by folder
     shutil.copytree(runs[1].out, shared / "bc-half" / "seed3")
-    rows, root = report.write(out, shared)
+    rows, root = reports.write_runs(out, shared)
     joined = {r["run"]: r for r in rows}
     assert root == out and set(joined) == {f"{out.name}/td3bc", f"{out.name}/bc-half", "other-sweep/bc-half"}
     assert {**joined["other-sweep/bc-half"], "run": "bc-half"} == by_name["bc-half"]
@@ -176,21 +178,21 @@ def test_select_filters_runs_by_name_and_seed_and_rejects_unknown_ones(tmp_path,
 
 def test_report_scores_finished_seeds_alone_once_there_are_any():
     evals = lambda *scores: [{"step": 10.0 * (i + 1), "normalized_mean": s} for i, s in enumerate(scores)]
-    done = report.RunResult("spot", 0, "spot", 30, evals(40.0, 50.0, 60.0), True, 60.0, {})
-    running = report.RunResult("spot", 1, "spot", 30, evals(0.0), False, None, {})
-    row = report.summarize([done, running])[0]
+    done = RunResult("spot", 0, "spot", 30, evals(40.0, 50.0, 60.0), True, 60.0, {})
+    running = RunResult("spot", 1, "spot", 30, evals(0.0), False, None, {})
+    row = summarize([done, running])[0]
     assert row["seeds"] == "1/2 done" and row["last eval"] == "60.0 ± 0.0" and row["steps"] == "30 of 30"
-    assert [e["step"] for e in report.curves([done, running])["spot"]] == [10, 20, 30]
-    row = report.summarize([running])[0]  # nothing finished yet: the partial seeds, as they stand
+    assert [e["step"] for e in mean_curves([done, running])["spot"]] == [10, 20, 30]
+    row = summarize([running])[0]  # nothing finished yet: the partial seeds, as they stand
     assert row["last eval"] == "0.0 ± 0.0" and row["steps"] == "10 of 30"
 
 
 def test_report_names_the_data_builds_a_group_trained_on():
-    run = lambda seed, data: report.RunResult("spot", seed, "spot", 10, [{"step": 10.0, "normalized_mean": 1.0}], True, 1.0, {}, (), data)
+    run = lambda seed, data: RunResult("spot", seed, "spot", 10, [{"step": 10.0, "normalized_mean": 1.0}], True, 1.0, {}, (), data)
     one, other = "ab12cd34" + "0" * 56, "9f8e7d6c" + "1" * 56
-    assert report.summarize([run(1, one), run(0, one)])[0]["data"] == "ab12cd34"
-    assert report.summarize([run(2, one), run(0, other), run(1, one)])[0]["data"] == "9f8e7d6c (seed 0), ab12cd34 (seed 1, 2)"
-    assert report.summarize([run(0, "")])[0]["data"] == "-"  # a record without the hash
+    assert summarize([run(1, one), run(0, one)])[0]["data"] == "ab12cd34"
+    assert summarize([run(2, one), run(0, other), run(1, one)])[0]["data"] == "9f8e7d6c (seed 0), ab12cd34 (seed 1, 2)"
+    assert summarize([run(0, "")])[0]["data"] == "-"  # a record without the hash
 
 
 def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input(tmp_path):

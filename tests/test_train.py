@@ -1,7 +1,6 @@
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,11 +11,11 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from bosa import algos, checkpoint, cli, engine, reuse, train
+from bosa import algos, checkpoint, cli, engine, train
 from bosa.data import mix
 from bosa.errors import UserError
 from bosa.algos import api, common
-from bosa.engine import plan
+from bosa.engine import phase_code, plan
 from bosa.data import save
 from hopper_controller import rollouts
 
@@ -234,36 +233,9 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
     run("spot", "other-chunk", [*tiny, "chunk=25"])  # other random keys
     assert result("other-chunk")["reused_phases"] == []
 
-    monkeypatch.setattr(reuse, "_code_hash", lambda modules=(): f"changed code {modules}")
+    monkeypatch.setattr(phase_code, "installed_hash", lambda modules=(): f"changed code {modules}")
     run("spot", "spot-new-code", tiny)
     assert result("spot-new-code")["reused_phases"] == []
-
-
-def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
-    package = tmp_path / "bosa"
-    shutil.copytree(Path(reuse.__file__).parent, package, ignore=shutil.ignore_patterns("policies", "__pycache__"))
-    edit = lambda rel: (package / rel).write_text((package / rel).read_text() + "\nEDITED = 1\n")  # a code change
-    behavior, transition = algos.get("bosa").pretrain(algos.get("bosa").Config())
-    assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/transition_filter.py",)
-    mabe_prior = algos.get("mabe").pretrain(algos.get("mabe").Config())[1]
-    assert reuse.phase_modules(mabe_prior) == ("algos/dynamics.py", "algos/mabe.py", "algos/model_based.py", "algos/sac_core.py")  # and what mabe imports
-    keys = lambda: (reuse.code_hash(package), reuse.code_hash(package, reuse.phase_modules(transition)))
-    before = keys()
-    for rel in ("cli.py", "report.py", "ledger.py", "engine/plan.py", "zoo/collect.py", "a1.py", "algos/iql.py"):  # drivers, the A1 env, other algorithms
-        edit(rel)
-    assert keys() == before
-    source = (package / "algos/transition_filter.py").read_text()  # documentation of the hashed code
-    (package / "algos/transition_filter.py").write_text(source.replace('"""', '"""Reworded. ', 1).replace("\nimport ", "\n# a comment\n\nimport ", 1))
-    edit("algos/bosa.py")  # BOSA's losses and defaults: outside its ensemble's key
-    assert keys() == before
-    edit("algos/transition_filter.py")  # BOSA's filter changes its transition phase, not the behavior CVAE
-    after_bosa = keys()
-    assert after_bosa[0] == before[0] and after_bosa[1] != before[1]
-    edit("nets.py")  # shared code changes both
-    after_nets = keys()
-    assert after_nets[0] != after_bosa[0] and after_nets[1] != after_bosa[1]
-    (package / "new_module.py").write_text("X = 1\n")  # a new shared module is hashed by default
-    assert keys()[0] != after_nets[0]
 
 
 def test_an_update_that_computes_no_metric_diverges_a_skipped_metric_does_not():

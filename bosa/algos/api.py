@@ -83,7 +83,7 @@ class Phase:
     runs once when the phase ends; `columns` maps names to arrays with one row per transition.
     `identity` names what the phase computes beyond its data, seed and the fields above (e.g. a
     model's settings): equal identities give equal results, so a finished phase may be reused
-    by another run (`bosa.reuse`). None: never reused. `early_stop` may end it before `steps`.
+    by another run (`bosa.engine.reuse`). None: never reused. `early_stop` may end it before `steps`.
     """
 
     name: str

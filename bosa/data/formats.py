@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 import shutil
 import tempfile
 import warnings
@@ -47,6 +46,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from bosa import atomic
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.data.validate import check
 from bosa.errors import UserError
@@ -164,18 +164,8 @@ def _atomic_file(path: Path):
     """Yield a temp path beside `path`; rename it over `path` only if the block succeeds."""
     if path.is_dir():
         raise UserError(f"{path}: is a folder; name the file to write")
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
-    try:
-        with _named(path):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            open(tmp, "xb").close()  # created like any file (umask applies, unlike mkstemp's 0600)
-            yield str(tmp)
-            with open(tmp, "rb+") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with _named(path), atomic.replacing(path) as tmp:
+        yield str(tmp)
 
 
 @contextmanager

@@ -7,6 +7,7 @@
     plan      a run's plan before any work: datasets to build, phases, estimated wall time
     fields    every --set key with its type, default and meaning (`--show-config`)
     restore   loading a run back (`bosa eval`)
+    reuse     finished pre-training phases shared across runs, keyed by what they compute with
 
 The contract an algorithm fulfils is `bosa.algos.api`; docs/engine.md describes both.
 """

@@ -7,7 +7,7 @@ the computation of an uninterrupted run (an evaluation inside a chunk splits it;
 its updates' keys), and the "main" phases of two algorithms at one seed start from the same
 networks and draw the same batches whatever pre-training precedes them (paired comparisons). A
 finished pre-training phase another run computed on the same rows, seed, settings and code is
-copied instead (`bosa.reuse`).
+copied instead (`bosa.engine.reuse`).
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from typing import Callable
 import jax
 import numpy as np
 
-from bosa import checkpoint, envs, evaluate, rates, reuse, runlock
+from bosa import atomic, checkpoint, envs, evaluate, rates, runlock
 from bosa.algos import api
 from bosa.data import Dataset, mix
-from bosa.engine import rundir
+from bosa.engine import reuse, rundir
 from bosa.engine.chunk import chunk_fn, device_data, init_state, make_spec, phase_key, sampler
 from bosa.engine.config import TrainConfig, check_seed, from_dict, validate
 from bosa.errors import UserError
@@ -73,7 +73,7 @@ def train(
     final state.
 
     With `reuse_phases`, a pre-training phase another run already finished on the same rows, seed,
-    settings and code is copied, not recomputed (`bosa.reuse`; bit-identical). `phases_from`, a
+    settings and code is copied, not recomputed (`bosa.engine.reuse`; bit-identical). `phases_from`, a
     run directory, supplies the pre-training phases it finished with the same rows, seed and
     settings whatever bosa code computed them: `phases_from_run`."""
     out = Path(out)
@@ -118,7 +118,7 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
     last = {k: float(v) for k, v in evals[-1].items()} if evals else None
     trained = {p.name: _last_step(out / ("metrics.csv" if p.name == "main" else f"metrics-{p.name}.csv")) for p in phases}
     result = {"steps": train_cfg.steps, "wall_s": run.wall(), "reused_phases": reused, "phase_steps": trained, "last_eval": last}
-    checkpoint.atomic_write_json(out / "result.json", result)
+    atomic.write_json(out / "result.json", result)
     return state
 
 
@@ -186,10 +186,10 @@ def _add_columns(run: Run, phase: api.Phase, state, key, ckpt: Path, finished: b
         rates.record(rates.finish_key(run.algo.name, phase, run.config), len(run.domain), time.perf_counter() - t0, cold=True)
         buf = io.BytesIO()
         np.savez(buf, **columns)
-        checkpoint.atomic_write_bytes(path, buf.getvalue())
+        atomic.write_bytes(path, buf.getvalue())
         checkpoint.save(ckpt, state, phase=phase.name, step=phase.steps, finished=True, wall_s=run.wall(), reuse_key=reuse_key)
     column_stats.update(rundir.column_summary(phase.name, columns, run.domain))
-    checkpoint.atomic_write_json(run.out / "columns.json", column_stats)
+    atomic.write_json(run.out / "columns.json", column_stats)
     run.bar.log(f"{phase.name}: columns {json.dumps(column_stats[phase.name])}")
     run.data = {**run.data, **jax.device_put(columns)}
     return state
@@ -270,7 +270,7 @@ def _run_phase(run: Run, phase: api.Phase, state, step: int, key, ckpt: Path, re
 def phases_from_run(src: Path, algo, config, train_cfg, seed, record, phases) -> tuple[str, ...]:
     """The leading pre-training phases run `src` finished with this run's algorithm, rows, seed,
     chunk and phase settings (`reuse.settings`), which it may have computed with other bosa code:
-    the user's word replaces the code hash that guards `bosa.reuse` (e.g. after an edit to the
+    the user's word replaces the code hash that guards `bosa.engine.reuse` (e.g. after an edit to the
     engine, a BOSA variant on the ensemble a run fitted for hours)."""
     if not (src / "config.json").exists():
         raise UserError(f"--phases-from {src}: not a run directory (no config.json)")

@@ -4,7 +4,7 @@ their steps and where each count comes from, and the wall time this machine's ra
 
 A phase's count comes from the last layer that changed it: the algorithm's default (or the
 stored run being resumed), the budget tier (`--tier`), `--quick`, then each `--set` in order. A
-pre-training phase the reuse store holds for the same rows, seed, settings and code (`bosa.reuse`)
+pre-training phase the reuse store holds for the same rows, seed, settings and code (`bosa.engine.reuse`)
 is copied, and costs nothing.
 """
 
@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from bosa import checkpoint, data, rates, reuse
+from bosa import checkpoint, data, rates
 from bosa.algos import api
+from bosa.engine import reuse
 from bosa.engine.config import TrainConfig, resolve
 from bosa.engine.loop import phases_from_run, run_phases
 

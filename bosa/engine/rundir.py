@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import bosa
-from bosa import checkpoint
+from bosa import atomic, checkpoint
 from bosa.data import SOURCE, TARGET, fingerprint
 from bosa.errors import UserError
 
@@ -50,7 +50,7 @@ class CsvLog:
         writer = csv.DictWriter(buf, self.fields)
         writer.writeheader()
         writer.writerows(rows)
-        checkpoint.atomic_write_bytes(self.path, buf.getvalue().encode())
+        atomic.write_bytes(self.path, buf.getvalue().encode())
 
     @staticmethod
     def read(path: Path) -> list[dict]:
@@ -119,7 +119,7 @@ def prepare_dir(out: Path, record: dict, resume: bool, defaults: dict) -> bool:
         if not resume:
             raise UserError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         stored = json.loads(path.read_text())
-        new, defaults = json.loads(json.dumps([record, defaults], default=checkpoint._jsonable))
+        new, defaults = json.loads(json.dumps([record, defaults], default=atomic.jsonable))
         stored |= {section: {**fields, **stored.get(section, {})} for section, fields in defaults.items()}
         new["train"]["steps"] = stored["train"]["steps"]  # extending a run with more steps is allowed
         changed = [f"{k} was {a!r}, now {b!r}" for k, (a, b) in differences(stored, new).items()]
@@ -127,10 +127,10 @@ def prepare_dir(out: Path, record: dict, resume: bool, defaults: dict) -> bool:
             raise UserError(f"{out} was started differently ({'; '.join(changed[:3])}); use another --out")
         for stale in [*out.glob(".*.tmp"), *out.glob("checkpoints/.*.tmp")]:  # left by a write that was killed
             stale.unlink()
-        checkpoint.atomic_write_json(path, {**stored, "train": record["train"]})
+        atomic.write_json(path, {**stored, "train": record["train"]})
         return True
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint.atomic_write_json(
+    atomic.write_json(
         path, {**record, "bosa_version": bosa.__version__, "command": " ".join(sys.argv)}
     )
     return False

@@ -6,7 +6,7 @@ the paper's Table 1 (BOSA, SPOT on the mix and SPOT on the 10% target, at one ta
 datasets included) into one 2-core machine's life, with one run per core (docs/validation.md
 measures each phase), by cutting steps and filter samples, not widths or ensemble sizes, and by
 stopping the transition ensemble on held-out target rows. A ledger cell's `config.json` records the
-values it ran with, so a cell of an earlier `cpu` is stale (`bosa.ledger.current`).
+values it ran with, so a cell of an earlier `cpu` is stale (`bosa.results.ledger.current`).
 A tier sits between the task's defaults and `--set`: `--set` still overrides any key.
 """
 

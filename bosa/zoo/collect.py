@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import bosa
-from bosa import checkpoint, envs
+from bosa import atomic, checkpoint, envs
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.errors import UserError
 from bosa.evaluate import evaluate, normalized_score
@@ -413,7 +413,7 @@ def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
     rates.record(rates.COLLECT, size, ds.metadata["seconds"], cold=True)
     ds.metadata["sha256"] = array_digest(ds.arrays())
     _save(ds, path)
-    checkpoint.atomic_write_json(path.with_suffix(".json"), ds.metadata)
+    atomic.write_json(path.with_suffix(".json"), ds.metadata)
     if log:
         c = ds.metadata
         log(f"{path}: {c['returns']['episodes']} episodes, return {c['returns']['mean']:.1f} ± {c['returns']['std']:.1f}, {c['seconds']} s")
@@ -569,7 +569,7 @@ def export(variant: str, run_dir=None, out_dir=None, k: int = 8, log=print) -> d
         "files": files,
     }
     man["replay"]["closeness"] = _closeness(variant, run, m_step, out_root, man, log)
-    checkpoint.atomic_write_json(out / "manifest.json", man)
+    atomic.write_json(out / "manifest.json", man)
     log(f"exported {variant} to {out}: medium step {medium['step']}, expert step {expert['step']}")
     return man
 
@@ -633,7 +633,7 @@ def _closeness(variant, run: Path, m_step: int, out_root: Path, man: dict, log) 
         return None
     true_ret = _episode_returns(true["rew"], true["terminal"] | true["timeout"])
     # write the manifest first so `build` can load the policies through the normal checked path
-    checkpoint.atomic_write_json(out_root / variant / "manifest.json", man)
+    atomic.write_json(out_root / variant / "manifest.json", man)
     old = os.environ.get("BOSA_ZOO_POLICIES")
     os.environ["BOSA_ZOO_POLICIES"] = str(out_root)
     try:

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bosa import checkpoint, envs, runlock
+from bosa import atomic, checkpoint, envs, plotting, runlock
 from bosa.algos import sac_core
 from bosa.errors import UserError
 from bosa.evaluate import evaluate, normalized_score
@@ -326,17 +326,12 @@ def unflatten_params(flat: dict[str, np.ndarray]) -> dict:
 def save_snapshot(path: Path, actor_params, **meta):
     arrays = flatten_params(actor_params)
     _atomic_npz(path, arrays)
-    checkpoint.atomic_write_json(path.with_suffix(".json"), meta)
+    atomic.write_json(path.with_suffix(".json"), meta)
 
 
 def _atomic_npz(path: Path, arrays: dict):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
+    with atomic.replacing(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def load_curve(out: Path) -> list[dict]:
@@ -345,26 +340,17 @@ def load_curve(out: Path) -> list[dict]:
 
 
 def plot_curve(out: Path, variant: str, curve: list[dict]):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     steps = np.array([c["step"] for c in curve])
     mean = np.array([c["return_mean"] for c in curve])
     std = np.array([c["return_std"] for c in curve])
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plotting.axes((6, 4))
     ax.plot(steps, mean, label="eval return (10 episodes, deterministic)")
     ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
     ax.set_xlabel("env steps")
     ax.set_ylabel("return")
     ax.set_title(f"SAC in {variant}")
     ax.legend(loc="lower right")
-    fig.tight_layout()
-    tmp = out / ".curve.png.tmp.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, out / "curve.png")
+    plotting.save(fig, out / "curve.png", dpi=100)
 
 
 # --------------------------------------------------------------------------- training loop
@@ -470,7 +456,7 @@ def _train(variant: str, steps: int, cfg: Config, out: Path, resume: bool, progr
                 entry["metrics"] = {k: float(np.mean(v)) for k, v in metrics.items()}
                 entry["steps_per_s"] = (done_steps - n0) / (time.time() - t0)
                 curve.append(entry)
-                checkpoint.atomic_write_json(out / "curve.json", curve)
+                atomic.write_json(out / "curve.json", curve)
                 plot_curve(out, variant, curve)
                 log(
                     f"{variant} step {done_steps}: eval {entry['return_mean']:.1f} ± {entry['return_std']:.1f} "
@@ -483,7 +469,7 @@ def _train(variant: str, steps: int, cfg: Config, out: Path, resume: bool, progr
             bar.advance(done_steps, f"eval return {ret:.1f}")
     env.close()
     summary = {"variant": variant, "steps": done_steps, "final_return": curve[-1]["return_mean"], "out": str(out)}
-    checkpoint.atomic_write_json(out / "summary.json", summary)
+    atomic.write_json(out / "summary.json", summary)
     return summary
 
 

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 import bosa
-from bosa import checkpoint
+from bosa import atomic
 
 LAST_K = 3  # a run's score: its final evaluation, and the mean of its last K
 
@@ -173,8 +173,8 @@ def copy_cell(source: Path, cell: Path, wanted: dict) -> dict:
     cell.mkdir(parents=True, exist_ok=True)
     for name in ("evals.csv", "config.json"):
         shutil.copyfile(source / name, cell / name)
-    checkpoint.atomic_write_json(cell / "summary.json", summary)
-    checkpoint.atomic_write_json(cell / "request.json", wanted)  # last: a cell without it is not done
+    atomic.write_json(cell / "summary.json", summary)
+    atomic.write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 
 
@@ -224,9 +224,9 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
     cell.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_dir / "evals.csv", cell / "evals.csv")
     record.pop("command", None)  # the command line names this machine's paths
-    checkpoint.atomic_write_json(cell / "config.json", record)
-    checkpoint.atomic_write_json(cell / "summary.json", summary)
-    checkpoint.atomic_write_json(cell / "request.json", wanted)  # last: a cell without it is not done
+    atomic.write_json(cell / "config.json", record)
+    atomic.write_json(cell / "summary.json", summary)
+    atomic.write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 
 

@@ -1,0 +1,94 @@
+"""The ledger's current cells as a report reads them: by suite, task and run.
+
+A suite is the folder above its tasks (`RESULTS/<tier>/<suite>/<task>/<run>/seed<k>/`); its
+columns are its runs, the paper's first in the paper's order where it has one (`LAYOUT`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bosa.results import ledger
+
+LAYOUT = {  # the paper's columns: run name -> label, in its order
+    "table1": {"spot-target": "SPOT 10%", "spot-mix": "SPOT mix", "bosa": "BOSA", "spot-full-target": "SPOT 100%"},
+    "table2": {"finetune": "Finetune", "dara-bcq": "DARA-BCQ", "dara-cql": "DARA-CQL", "dara-mopo": "DARA-MOPO", "mabe": "MABE", "bosa": "BOSA"},
+    "quadruped": {"bc": "BC", "spot": "SPOT", "dara": "DARA", "bosa": "BOSA"},
+    "development": {"spot-target": "SPOT 10%", "spot-mix": "SPOT mix", "bosa": "BOSA"},
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str
+    run: str
+    seed: int
+    summary: dict
+    folder: Path
+    algo: str  # the request's algorithm
+
+
+def suites(root: str | Path) -> dict[Path, list[Cell]]:
+    """The current cells (`bosa.results.ledger.current`) below `root` by suite folder (the folder
+    above their tasks): `root` may be the ledger or one suite of it."""
+    found: dict[Path, list[Cell]] = {}
+    for c in filter(ledger.current, ledger.cells(root)):
+        summary, algo = json.loads((c / "summary.json").read_text()), json.loads((c / "request.json").read_text())["algo"]
+        found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
+    return found
+
+
+def named(root: str | Path) -> dict[str, tuple[Path, list[Cell]]]:
+    """`suites(root)` keyed by each suite folder's path below `root` (`cpu/table1`)."""
+    return {Path(os.path.relpath(folder, root)).as_posix(): (folder, cells) for folder, cells in sorted(suites(root).items())}
+
+
+def stale(root: str | Path) -> list[Path]:
+    """The cells below `root` trained on zoo policies exported again since, left out of reports."""
+    return [c for c in ledger.cells(root) if not ledger.current(c)]
+
+
+def stale_note(cells: list[Path], root: Path) -> str:
+    names = ", ".join(Path(os.path.relpath(c, root)).as_posix() for c in cells)
+    return f"Left out, trained on zoo policies exported again since or at a tier changed since (the next sweep trains them again): {names}.\n"
+
+
+def natural(name: str) -> tuple:
+    """Sort key that orders numbers by value, reading the sweeps' `0p08` as 0.08: hopper-5pct before
+    hopper-10pct, filter-threshold-0p01 before -0p08 before -0p1. Ties fall back to the text, so the
+    order never depends on the order the cells were read in."""
+    parts = re.split(r"(\d+(?:p\d+)?)", name)
+    return [float(part.replace("p", ".")) if part[:1].isdigit() else part for part in parts], name
+
+
+def columns(suite: str, cells: list[Cell]) -> dict[str, str]:
+    """Run name -> column label: the paper's columns first (`LAYOUT`), then the other runs by name."""
+    layout = LAYOUT.get(suite, {})
+    present = {c.run for c in cells}
+    rest = sorted(present - set(layout), key=natural)
+    return {**{r: label for r, label in layout.items() if r in present}, **{r: r for r in rest}}
+
+
+def tasks(cells: list[Cell]) -> list[str]:
+    return sorted({c.task for c in cells}, key=natural)
+
+
+def values(cells: list[Cell], key: str = "final_score") -> dict[tuple[str, str], np.ndarray]:
+    """(task, run) -> the seeds' `key` from summary.json, in seed order."""
+    found: dict[tuple[str, str], list] = {}
+    for c in sorted(cells, key=lambda c: c.seed):
+        found.setdefault((c.task, c.run), []).append(float(c.summary[key]))
+    return {k: np.array(v) for k, v in found.items()}
+
+
+def data_build(cell: Cell) -> tuple:
+    """What decides a dataset's arrays besides its seed: the machine's fields but its CPU's model
+    name (`bosa.zoo.provenance`). A dataset rebuilt elsewhere can differ, so two cells pair only
+    where their builds agree."""
+    return tuple(sorted((k, str(v)) for k, v in cell.summary.get("machine", {}).items() if k not in ("cpu", "python")))
