@@ -139,3 +139,27 @@ class A1Env(MujocoEnv):
         self.data.ctrl[:] = self.home_ctrl
         self.filtered_action = np.zeros(self.model.nu)
         return self._get_obs()
+
+
+def trot(t: float, a: float, b: float, f: float, sign: int) -> np.ndarray:
+    """An open-loop trot's action at time `t`: diagonal leg pairs (FR+RL, FL+RR) in antiphase,
+    thigh A·sin(2πft + φ), calf B·sin(2πft + φ + π/2) times `sign`, in action units. It shows
+    the action space can walk without learning (`scripts/diagnostics/a1_trot.py`)."""
+    action, ph = np.zeros(12), 2 * np.pi * f * t
+    for leg, offset in enumerate([0.0, np.pi, np.pi, 0.0]):  # FR, FL, RR, RL (the actuator order)
+        action[3 * leg + 1] = a * np.sin(ph + offset)
+        action[3 * leg + 2] = b * sign * np.sin(ph + offset + np.pi / 2)
+    return action
+
+
+def episode(env, act, steps: int, seed: int) -> tuple[float, int, float]:
+    """(forward speed in m/s, steps survived, return) of one episode of `act(obs, time)`."""
+    u = env.unwrapped
+    obs, _ = env.reset(seed=seed)
+    x0, ret = u.data.qpos[0], 0.0
+    for n in range(1, steps + 1):
+        obs, r, terminated, truncated, _ = env.step(act(obs, u.data.time))
+        ret += r
+        if terminated or truncated:
+            break
+    return (u.data.qpos[0] - x0) / (n * u.dt), n, ret

@@ -63,14 +63,14 @@ for spec in "$@"; do
   timeout "$left" python3 -m bosa.cli sweep "$spec" --workers 8 --ledger results ${TIER:+--tier "$TIER"} >> "$OUT/sweep.log" 2>&1
 done
 # AGREE=TASK (a task of sweeps/ablations.toml): BOSA at seed 0 at both tiers on it, then how far
-# the cpu tier's pre-training lands from the paper's (scripts/tier_agreement.py).
+# the cpu tier's pre-training lands from the paper's (scripts/diagnostics/tier_agreement.py).
 if [ -n "${AGREE:-}" ]; then
   for tier in paper cpu; do
     left=$((end - SECONDS))
     [ "$left" -gt 60 ] || break
     timeout "$left" python3 -m bosa.cli sweep sweeps/ablations.toml --task "$AGREE" --only bosa --seed 0 --tier $tier --ledger results >> "$OUT/sweep.log" 2>&1
   done
-  python3 scripts/tier_agreement.py "runs/ablations-paper/$AGREE/bosa/seed0" "runs/ablations/$AGREE/bosa/seed0" --json "$OUT/tier-agreement.json" 2>&1 | tee -a "$OUT/sweep.log"
+  python3 scripts/diagnostics/tier_agreement.py "runs/ablations-paper/$AGREE/bosa/seed0" "runs/ablations/$AGREE/bosa/seed0" --json "$OUT/tier-agreement.json" 2>&1 | tee -a "$OUT/sweep.log"
 fi
 find runs \( -name evals.csv -o -name 'metrics*.csv' -o -name result.json -o -name config.json -o -name 'seed*.log' \) -print0 \
   | tar czf "$OUT/runs.tgz" --null -T -

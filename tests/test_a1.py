@@ -1,8 +1,5 @@
 """The A1 env: its spaces, reward and termination as documented, and the shifts on it."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -151,8 +148,5 @@ def test_normalized_score_waits_for_the_expert_reference_and_only_random_data_is
 
 
 def test_the_action_space_walks_an_open_loop_trot_as_the_readme_says():
-    spec = importlib.util.spec_from_file_location("a1_trot", Path(__file__).parents[1] / "scripts" / "a1_trot.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    speed, steps, ret = script.episode(envs.make("a1"), lambda obs, t: script.trot(t, 1.0, 1.0, 2.5, 1), 250, 0)
+    speed, steps, ret = a1.episode(envs.make("a1"), lambda obs, t: a1.trot(t, 1.0, 1.0, 2.5, 1), 250, 0)
     assert steps == 250 and speed > 0.8 and ret / steps > 1.5  # standing still earns at most 1 a step

@@ -1,16 +1,16 @@
-"""scripts/tier_agreement.py on two real BOSA runs that differ only in their pre-training budget."""
+"""The command line of scripts/diagnostics/tier_agreement.py, run as a user runs it, on two real
+BOSA runs that differ only in their pre-training budget."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-
 from bosa import train
 from bosa.data import save
 from hopper_controller import rollouts
 
-SCRIPT = Path(__file__).parent.parent / "scripts" / "tier_agreement.py"
+SCRIPT = Path(__file__).parent.parent / "scripts" / "diagnostics" / "tier_agreement.py"
 TINY = ["vae_hidden=16", "hidden=16,16", "ensemble=2", "filter_samples=2", "steps=20", "chunk=10", "eval_every=20", "eval_episodes=1"]
 
 

@@ -5,7 +5,7 @@ Q(s, pi(s)) and Q(s, a_data) there (whether a critic is inflated at the policy's
 the data's too). The start states are a fraction of a percent of the rows, so a batch mean can hold
 while the policy is far outside the support exactly where every episode begins.
 `--train-mode` measures the actor with dropout on, as the actor loss and the TD target see it.
-  python scripts/policy_support.py RUN_DIR... [--rows N] [--train-mode]"""
+  python scripts/diagnostics/policy_support.py RUN_DIR... [--rows N] [--train-mode]"""
 
 import argparse
 from pathlib import Path

@@ -8,7 +8,7 @@ Held-out rows are target transitions that the 10% subset left out: neither run t
 Log-likelihoods are importance-sampled (`nets.Density.log_prob`, 10 latents) in normalized units;
 the transition figure is the ensemble's minimum, the filter's statistic. The cut sets come from
 each run's `columns-transition.npz` over D_mix's source rows.
-  python scripts/tier_agreement.py RUN_A [RUN_B] [--rows 10000] [--json OUT.json]
+  python scripts/diagnostics/tier_agreement.py RUN_A [RUN_B] [--rows 10000] [--json OUT.json]
 RUN_A and RUN_B: BOSA run directories of one task and seed (SPOT runs give the behavior CVAE only).
 """
 

@@ -3,7 +3,7 @@ too), how near the source's falls (trajectories that end in a terminal) its cuts
 many kept source rows bootstrap from a next state whose own row is cut (so no TD term fits Q there).
 Source rows follow the target rows in D_mix (`bosa.data.mix`), so the run's
 `columns-transition.npz` lines up with the source dataset after `n_target` rows.
-  python scripts/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
+  python scripts/diagnostics/filter_cuts.py RUN_DIR SOURCE [--threshold LOG]   (SOURCE: a zoo name or a file)"""
 
 import argparse
 import json

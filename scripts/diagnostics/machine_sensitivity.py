@@ -5,9 +5,9 @@ walker2d-medium and a walker2d-joint rollout under seeded random actions; with -
 how far they are from another run's. Run it once plainly and again with a setting that hides a
 CPU feature, e.g.
 
-    python scripts/machine_sensitivity.py /tmp/plain.npz
-    XLA_FLAGS=--xla_cpu_max_isa=AVX python scripts/machine_sensitivity.py /tmp/x.npz --against /tmp/plain.npz
-    GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA python scripts/machine_sensitivity.py /tmp/g.npz --against /tmp/plain.npz
+    python scripts/diagnostics/machine_sensitivity.py /tmp/plain.npz
+    XLA_FLAGS=--xla_cpu_max_isa=AVX python scripts/diagnostics/machine_sensitivity.py /tmp/x.npz --against /tmp/plain.npz
+    GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA python scripts/diagnostics/machine_sensitivity.py /tmp/g.npz --against /tmp/plain.npz
 
 The first changes XLA's code for the policy, the second glibc's variants of the math functions
 MuJoCo calls.

@@ -7,7 +7,7 @@ quantiles, pass rates at the grid's ε'_th, and agreement with the previous chec
 with a second draw of the filter's samples on the same models (the noise floor of that agreement).
 Resumes from `OUT/transition.ckpt`; appends to `OUT/convergence.jsonl`, keeps each checkpoint's
 cut set (`OUT/cut-STEP.npy`) and ends with each one's overlap with the last.
-  python scripts/ensemble_convergence.py OUT [--at 5000 10000 20000] [--source-rows 100000]"""
+  python scripts/diagnostics/ensemble_convergence.py OUT [--at 5000 10000 20000] [--source-rows 100000]"""
 
 import argparse
 import json

@@ -1,7 +1,7 @@
 """Where a TD3-based run's critic is off: Q(s,a), the TD target and Q(s,π(s)) on every D_mix row
 of the run's latest checkpoint, grouped by domain, by BOSA's filter (when the run has one) and by
 terminal rows. Rebuilds D_mix from the run's config.json exactly as `bosa train` did.
-  python scripts/td_errors.py RUN_DIR [--rows N] [--threshold LOG]"""
+  python scripts/diagnostics/td_errors.py RUN_DIR [--rows N] [--threshold LOG]"""
 
 import argparse
 import math
