@@ -23,6 +23,7 @@ def test_registry():
         algos.get("nope")
 
 
+@pytest.mark.slow
 def test_td3_updates_actor_and_targets_every_policy_delay_steps(hopper_data):
     algo = algos.get("td3bc")
     config = algo.Config(hidden=(16, 16))
@@ -47,6 +48,7 @@ def test_td3_updates_actor_and_targets_every_policy_delay_steps(hopper_data):
     np.testing.assert_allclose(t2, (1 - config.tau) * t0 + config.tau * online, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_the_target_actor_keeps_dropout_on_as_in_spots_code(hopper_data):
     spec = engine.make_spec(mix(hopper_data))
     batch = {k: v[:64] for k, v in engine.device_data(mix(hopper_data)).items()}
@@ -77,11 +79,13 @@ def _score(tmp_path, name, data, sets):
 TINY = ["hidden=64,64", "chunk=2000", "eval_episodes=3"]
 
 
+@pytest.mark.slow
 def test_td3bc_learns_from_a_known_good_policy(tmp_path, hopper_data):
     score = _score(tmp_path, "td3bc", hopper_data, [*TINY, "steps=10000", "eval_every=10000"])
     assert score > 10 * RANDOM_SCORE, score  # the controller itself scores about 33
 
 
+@pytest.mark.slow
 def test_spot_learns_from_a_known_good_policy(tmp_path, hopper_data):
     # SPOT's hopper-medium lambda (0.1) is too weak a constraint for this narrow dataset and a
     # short budget; lambda = 1 keeps the policy on the data's support.
@@ -91,6 +95,7 @@ def test_spot_learns_from_a_known_good_policy(tmp_path, hopper_data):
     assert (tmp_path / "spot" / "metrics-behavior.csv").exists()
 
 
+@pytest.mark.slow
 def test_cvae_phase_fits_an_ensemble_with_one_batch_per_member(hopper_data):
     data = mix(hopper_data)
     spec = engine.make_spec(data)

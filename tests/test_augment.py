@@ -35,6 +35,7 @@ def test_noise_source_adds_one_bounded_scalar_per_transition():
     np.testing.assert_array_equal(src.next_observations, noise_source(linear_target(), 0.2, 3000, 1).next_observations)
 
 
+@pytest.mark.slow
 def test_pseudo_model_source_is_poor_early_and_better_late():
     src = pseudo_model_source(linear_target(), size=20_000, seed=0)
     err = np.linalg.norm(src.next_observations - true_next(src), axis=1)

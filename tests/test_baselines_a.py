@@ -40,6 +40,7 @@ def _deterministic_and_row_independent(algo, state, obs):
     assert batch.shape == (8, 3) and np.all(np.abs(batch) <= 1)
 
 
+@pytest.mark.slow
 def test_bcq_learns_from_a_known_good_policy(tmp_path, hopper_data):
     sets = [*TINY, "vae_hidden=64", "steps=1000", "chunk=1000", "eval_every=1000"]
     algo, state, score, _ = _train(tmp_path, "bcq", hopper_data, sets)
@@ -47,6 +48,7 @@ def test_bcq_learns_from_a_known_good_policy(tmp_path, hopper_data):
     _deterministic_and_row_independent(algo, state, hopper_data.observations)
 
 
+@pytest.mark.slow
 def test_cql_learns_from_a_known_good_policy(tmp_path, hopper_data):
     # No behavior-cloning warm-up: the CQL penalty alone must keep SAC on the data. At 500 steps
     # seeds 0-3 scored 4 to 32 (a coin flip); at 1000 all four scored 28 to 34.
@@ -58,6 +60,7 @@ def test_cql_learns_from_a_known_good_policy(tmp_path, hopper_data):
     _deterministic_and_row_independent(algo, state, hopper_data.observations)
 
 
+@pytest.mark.slow
 def test_iql_learns_from_a_known_good_policy(tmp_path, hopper_data):
     sets = [*TINY, "steps=500", "chunk=500", "eval_every=500"]
     algo, state, score, out = _train(tmp_path, "iql", hopper_data, sets)
@@ -83,6 +86,7 @@ def test_iql_return_range_splits_trajectories_at_terminals_and_breaks():
     assert float(iql.trajectory_return_range({k: jnp.asarray(v) for k, v in with_domain.items()})) == 4.0
 
 
+@pytest.mark.slow
 def test_cql_lagrange_lowers_alpha_prime_when_the_gap_is_below_the_threshold(hopper_data):
     data = mix(hopper_data)
     config = cql.Config(hidden=(16, 16), lagrange_threshold=1e3, critic_lr=0.1)
@@ -118,6 +122,7 @@ def test_finetune_config_is_the_bases_plus_its_own_options():
             algos.get(name, sets)
 
 
+@pytest.mark.slow
 def test_finetune_trains_on_source_rows_then_continues_on_target_rows(tmp_path):
     target, source = rollouts(1000, 0.1, seed=1), rollouts(3000, 0.1, seed=2, variant="hopper-mass")
     data = mix(target, [source])

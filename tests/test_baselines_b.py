@@ -75,6 +75,7 @@ def test_held_out_rows_are_a_fixed_fraction():
     np.testing.assert_array_equal(hold[:100], np.asarray(dynamics.held_out(obs[:100], act[:100], 0.2)))
 
 
+@pytest.mark.slow
 def test_mopo_penalty_grows_with_model_disagreement(mopo_run, hopper_data):
     state, out = mopo_run
     model = state.model
@@ -97,6 +98,7 @@ def test_mopo_penalty_grows_with_model_disagreement(mopo_run, hopper_data):
 # --- MOPO and MABE learn -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_mopo_learns_from_a_known_good_policy(mopo_run):
     state, out = mopo_run
     assert _last_score(out) > 5 * RANDOM_SCORE, _last_score(out)  # stands ≥ 5× as long as random
@@ -113,6 +115,7 @@ def test_mopo_task_defaults():
     assert engine.resolve(algo)[0].termination == "none"
 
 
+@pytest.mark.slow
 def test_mabe_learns_from_a_known_good_policy(tmp_path, hopper_data):
     sets = [*TINY, "steps=2000", "eval_every=2000", "prior_steps=1000", "prior_hidden=64,64"]
     sets += ["ensemble=3", "elites=2", "model_steps=500"]  # the prior carries most of it
@@ -140,6 +143,7 @@ def dara_spot_run(toy_mix, tmp_path_factory):
     return state, out, sets
 
 
+@pytest.mark.slow
 def test_dara_delta_is_positive_on_target_transitions_and_negative_on_shifted_ones(dara_spot_run, toy_mix):
     state, out, _ = dara_spot_run
     with np.load(out / "columns-dara.npz") as f:
@@ -157,6 +161,7 @@ def test_dara_delta_is_positive_on_target_transitions_and_negative_on_shifted_on
     assert (d(same) > 0).mean() > 0.9 and (d(windy) < 0).mean() > 0.9
 
 
+@pytest.mark.slow
 def test_dara_with_spot_trains_end_to_end(dara_spot_run):
     state, out, _ = dara_spot_run
     metrics = _metrics(out / "metrics.csv")
@@ -196,6 +201,7 @@ def _delta_batches(toy_mix, rows, config):
     return [{k: v[rows] for k, v in b.items()} for b in batches]
 
 
+@pytest.mark.slow
 def test_dara_augments_source_rewards_in_every_base_phase(toy_mix):
     """MOPO's dynamics phase (a base pre-training phase) trains on r + η·Δ for source rows."""
     sets = ["base=mopo", "model_hidden=16,16", "hidden=16,16"]
@@ -210,6 +216,7 @@ def test_dara_augments_source_rewards_in_every_base_phase(toy_mix):
     assert got == pytest.approx(want, rel=1e-6) and got != pytest.approx(unmodified, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_dara_wraps_spot_updates_on_augmented_rewards(toy_mix, dara_spot_run):
     """SPOT's main update through the wrapper sees r + η·Δ on source rows, target rows unchanged."""
     state, _, sets = dara_spot_run

@@ -1,5 +1,6 @@
 import jax
 import jax.numpy as jnp
+import pytest
 
 from bosa import bench
 
@@ -19,6 +20,7 @@ def test_matmul_flops_counts_the_branch_taken_and_every_scan_step():
         assert jnp.allclose(out, f(x, pick))
 
 
+@pytest.mark.slow
 def test_bench_run_reports_throughput_and_the_machine():
     result = bench.run(["bc"], chunk=2, seconds=0.05, rows=512, batch_size=32)
     r = result["results"]["bc"]
@@ -27,6 +29,7 @@ def test_bench_run_reports_throughput_and_the_machine():
     assert result["machine"]["jax"] == jax.__version__ and result["batch_size"] == 32
 
 
+@pytest.mark.slow
 def test_bench_phases_times_each_pre_training_phase_under_its_rates_key():
     result = bench.run(["mabe"], chunk=2, seconds=0.05, rows=512, batch_size=32, phases=True)["results"]
     assert set(result) == {"mabe", "mabe/dynamics/hidden=200x200x200x200/members=7", "mabe/prior/hidden=256x256"}

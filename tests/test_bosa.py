@@ -44,6 +44,7 @@ def bosa_run(mix, tmp_path_factory):
     return algo, state, out, config
 
 
+@pytest.mark.slow
 def test_naive_mix_fails_and_bosa_filter_fixes_it(mix, bosa_run, tmp_path):
     spot = algos.get("spot")
     config, train_cfg = engine.resolve(spot, TINY)
@@ -57,6 +58,7 @@ def test_naive_mix_fails_and_bosa_filter_fixes_it(mix, bosa_run, tmp_path):
     assert metrics["pass_source"][-1] < 0.35  # most windy ones are rejected
 
 
+@pytest.mark.slow
 def test_precomputed_filter_matches_direct_ensemble_evaluation(mix, bosa_run):
     algo, _, out, config = bosa_run
     spec = engine.make_spec(mix)
@@ -76,6 +78,7 @@ def test_precomputed_filter_matches_direct_ensemble_evaluation(mix, bosa_run):
     assert agree.mean() > 0.95
 
 
+@pytest.mark.slow
 def test_spot_and_bosa_at_one_seed_share_their_main_phase_random_stream(mix, tmp_path):
     """The main phase's key comes from its name, not from how many pre-training phases precede
     it: BOSA (less its value-side terms) and SPOT at one seed take the same first critic step."""
@@ -118,6 +121,7 @@ def losses(state, batch, target, **changes):
     return float(critic), float(actor)
 
 
+@pytest.mark.slow
 def test_no_policy_reg_changes_only_the_actor_loss(pieces):
     base, off = losses(*pieces), losses(*pieces, policy_reg=False)
     assert off[0] == base[0] and off[1] != base[1]
@@ -167,6 +171,7 @@ def test_spot_policy_term_is_spots_actor_loss(pieces):
     assert float(loss) == pytest.approx(-q.mean() / np.abs(q).mean() + 0.2 * ell.mean(), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_without_filter_and_conservation_bosa_steps_as_spot(pieces):
     """BOSA less its value-side terms takes SPOT's update bit for bit (critics and actor, the
     second step updating the actor: policy delay 2) from the same state, batch, key and λ."""
@@ -197,6 +202,7 @@ def test_lambda_is_spots_per_task_value():
     assert engine.resolve(algos.get("bosa"), env="hopper", quality=None)[0].lam == bosa_algo.Config().lam == 0.1
 
 
+@pytest.mark.slow
 def test_lagrangian_with_lambda_fixed_at_spots_over_4d_has_spots_gradient(pieces):
     """The units of the module doc: elbo = -4d · ℓ + const, so the Lagrangian's term at λ = SPOT's
     λ / (4·dim A) has the gradient of SPOT's penalty."""
@@ -212,6 +218,7 @@ def test_lagrangian_with_lambda_fixed_at_spots_over_4d_has_spots_gradient(pieces
     np.testing.assert_allclose(g_bosa, g_spot, rtol=1e-4, atol=1e-7 * float(jnp.abs(g_spot).max()))
 
 
+@pytest.mark.slow
 def test_every_state_constraint_pulls_back_only_the_states_below_the_threshold_and_lets_lambda_fall(pieces):
     """policy_constraint="every_state" (Eq. 3's "for all s"): c is the mean shortfall under ε_th
     plus the slack ξ, so states above ε_th add nothing to the actor's loss, and once no state is
@@ -247,6 +254,7 @@ def test_every_state_constraint_pulls_back_only_the_states_below_the_threshold_a
         bosa_algo.init(key, None, bosa_algo.Config(policy_constraint="each"))
 
 
+@pytest.mark.slow
 def test_the_spot_term_keeps_lambda_fixed(pieces):
     state, batch, _ = pieces
     moved = state
@@ -290,6 +298,7 @@ def test_value_bounds_are_checked(pieces):
         bosa_algo.init(jax.random.PRNGKey(0), None, bosa_algo.Config(policy_term="dual"))
 
 
+@pytest.mark.slow
 def test_phases_from_copies_the_finished_phases_a_run_shares_and_refuses_another_problem(mix, bosa_run, tmp_path):
     """`bosa train --phases-from RUN`: a variant of a run on its fitted ensemble, whatever code fitted it."""
     algo, _, out, _ = bosa_run

@@ -386,6 +386,7 @@ def cli(*args):
     return subprocess.run([sys.executable, "-m", "bosa.cli", *map(str, args)], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_cli_lists_every_problem_and_writes_nothing(tmp_path):
     bad = broken(lambda a: (_set("rewards", 0, np.nan)(a), _set("actions", (1, 1), 2.0)(a)))
     np.savez(tmp_path / "bad.npz", **bad)

@@ -72,6 +72,7 @@ def test_the_plan_names_each_phase_its_steps_and_where_they_come_from(monkeypatc
     assert lines["evaluate main"].split()[3:6] == ["4", "×", "5"]  # every 500 of 2000 updates, 5 episodes
 
 
+@pytest.mark.slow
 def test_the_plan_counts_a_published_or_named_phase_as_copied(monkeypatch, capsys, tmp_path, data_file):
     tiny = [x for s in [*TINY, "vae_steps=20", "vae_hidden=8", "vae_batch_size=16"] for x in ("--set", s)]
     spot = ["train", "--algo", "spot", "--target", data_file, *tiny]
@@ -119,6 +120,7 @@ def test_quick_is_a_set_of_overrides_every_algorithm_accepts():
     assert "bc_steps=500" in plan.quick_sets(algos.get("cql")) and "vae_hidden=256" in plan.quick_sets(algos.get("bosa"))
 
 
+@pytest.mark.slow
 def test_a_log_gets_plain_progress_lines_and_the_run_records_its_rates(monkeypatch, capsys, tmp_path, data_file):
     argv = ["train", "--algo", "td3bc", "--target", data_file, "--out", tmp_path / "run", "--no-reuse"]
     code, _, err = _bosa(monkeypatch, capsys, *argv, *(x for s in [*TINY, "eval_every=10"] for x in ("--set", s)))
@@ -164,6 +166,7 @@ def test_train_help_names_the_algorithms_and_the_new_flags():
     assert "--quick" in result.output and "main phase only" in result.output
 
 
+@pytest.mark.slow
 def test_evaluations_fall_on_eval_every_and_keep_the_random_keys(tmp_path):
     algo = algos.get("td3bc")
     runs = {}

@@ -78,7 +78,10 @@ def _digest(run: Path) -> dict:
     return out
 
 
-@pytest.mark.parametrize("algo", sorted(TINY))
+FAST = ("bc", "iql", "td3bc")  # the quickest to compile, in the fast tier; the full suite checks every algorithm
+
+
+@pytest.mark.parametrize("algo", [a if a in FAST else pytest.param(a, marks=pytest.mark.slow) for a in sorted(TINY)])
 def test_a_short_run_gives_the_recorded_numbers(algo, files, tmp_path, monkeypatch):
     run = tmp_path / algo
     argv = ["bosa", "train", "--algo", algo, "--target", str(files / "target.npz"), "--source", str(files / "source.npz"), "--out", str(run), "--no-reuse"]
@@ -101,6 +104,7 @@ def test_a_short_run_gives_the_recorded_numbers(algo, files, tmp_path, monkeypat
         np.testing.assert_allclose(got[key], want[key], rtol=1e-4, atol=1e-6, err_msg=f"{algo} {key}", equal_nan=True)
 
 
+@pytest.mark.slow
 def test_a_short_zoo_sac_run_gives_the_recorded_numbers(tmp_path):
     from bosa.zoo import sac
 

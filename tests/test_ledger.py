@@ -374,6 +374,7 @@ def test_task_filter_keeps_one_tasks_runs_and_rejects_unknown_ones(data_file, tm
         sweep.select(runs, tasks=("hopper-7pct",))
 
 
+@pytest.mark.slow
 def test_ray_backend_trains_a_cell_into_the_ledger(results, data_file, tmp_path):
     root = tmp_path / "results"
     shutil.copytree(results, root)

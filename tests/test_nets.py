@@ -2,6 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
 
 from bosa import nets
 
@@ -17,6 +18,7 @@ def test_actor_is_bounded_and_dropout_only_in_training():
     assert not np.allclose(out, trained)
 
 
+@pytest.mark.slow
 def test_ensemble_members_are_independent_and_batched():
     critic = nets.Critic((16, 16))
     obs, act = jnp.ones((8, 4)), jnp.zeros((8, 2))
@@ -52,6 +54,7 @@ def _toy(n=2000, seed=0):
     return 5 * x + 3, y.astype(np.float32)
 
 
+@pytest.mark.slow
 def test_cvae_log_likelihood_ranks_in_distribution_above_far_samples():
     x, y = _toy()
     norm_x = nets.Normalizer.of(x.mean(0), x.std(0))
@@ -66,6 +69,7 @@ def test_cvae_log_likelihood_ranks_in_distribution_above_far_samples():
     assert float(near.mean()) > float(far.mean()) + 5
 
 
+@pytest.mark.slow
 def test_elbo_is_an_affine_map_of_the_training_loss_and_a_lower_bound():
     x, y = _toy()
     norm_x = nets.Normalizer.of(x.mean(0), x.std(0))
@@ -81,6 +85,7 @@ def test_elbo_is_an_affine_map_of_the_training_loss_and_a_lower_bound():
     assert float(elbos.mean()) < float(iwae.mean())  # E[ELBO] ≤ the importance-sampled bound
 
 
+@pytest.mark.slow
 def test_ensemble_density_is_one_vmapped_model():
     x, y = _toy(64)
     norm_x = nets.Normalizer.of(x.mean(0), x.std(0))
@@ -96,6 +101,7 @@ def test_ensemble_density_is_one_vmapped_model():
     assert not np.allclose(together[0], together[1])
 
 
+@pytest.mark.slow
 def test_bounded_cvae_samples_actions_in_the_box():
     norm = nets.Normalizer.identity(3)
     density = nets.make_density(jax.random.PRNGKey(0), norm, nets.Normalizer.identity(2), hidden=16, bounded=True)
@@ -103,6 +109,7 @@ def test_bounded_cvae_samples_actions_in_the_box():
     assert a.shape == (10, 2) and float(jnp.abs(a).max()) <= 1.0
 
 
+@pytest.mark.slow
 def test_nll_of_loss_is_minus_the_elbo_on_the_same_latent():
     x_norm, y_norm = nets.Normalizer.of(jnp.zeros(3), jnp.ones(3)), nets.Normalizer.of(jnp.ones(2), 2 * jnp.ones(2))
     model = nets.make_density(jax.random.PRNGKey(0), x_norm, y_norm, hidden=16)

@@ -24,10 +24,13 @@ def _renders() -> bool:
 
 
 # CI installs the GL libraries (.ci/run) and must render; a machine without them skips, saying what it lacks.
-pytestmark = pytest.mark.skipif(
-    not os.environ.get("CI") and not _renders(),
-    reason="offscreen rendering needs libegl1, libopengl0 and libgl1-mesa-dri (README, 'Rendering')",
-)
+pytestmark = [
+    pytest.mark.skipif(
+        not os.environ.get("CI") and not _renders(),
+        reason="offscreen rendering needs libegl1, libopengl0 and libgl1-mesa-dri (README, 'Rendering')",
+    ),
+    pytest.mark.slow,  # renders episodes
+]
 
 
 @pytest.mark.parametrize("variant", ["hopper", "a1"])

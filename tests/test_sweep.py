@@ -57,6 +57,7 @@ def _final_scores(run_dir):
     return float(rows[-1]["step"]), float(rows[-1]["normalized_mean"])
 
 
+@pytest.mark.slow
 def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     lines = []
     out = sweep.run(_spec(tmp_path, data_file, 200), workers=2, log=lines.append)
@@ -98,6 +99,7 @@ def test_sweep_trains_skips_extends_and_reports(tmp_path, data_file):
     assert {**joined["other-sweep/bc-half"], "run": "bc-half"} == by_name["bc-half"]
 
 
+@pytest.mark.slow
 def test_bad_specs_fail_with_one_line(tmp_path, data_file):
     spec = _spec(tmp_path, data_file, 100)
     spec.write_text(spec.read_text().replace('algo = "bc"', 'algo = "bc"\nlearning_rate = 3'))
@@ -116,6 +118,7 @@ def _metrics(run_dir):
     return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in csv.DictReader(open(run_dir / "metrics.csv"))]
 
 
+@pytest.mark.slow
 def test_ray_backend_runs_the_same_training_on_a_real_ray_instance(tmp_path, data_file):
     (tmp_path / "ray").mkdir()
     (tmp_path / "local").mkdir()
@@ -130,6 +133,7 @@ def test_ray_backend_runs_the_same_training_on_a_real_ray_instance(tmp_path, dat
     assert _metrics(runs[1].out) == _metrics(local[1].out)  # the same seeded run, wherever it ran
 
 
+@pytest.mark.slow
 def test_a_run_another_process_trains_is_left_to_it(tmp_path, data_file):
     spec = _spec(tmp_path, data_file, 100)
     _, runs = sweep.load(spec)
@@ -195,6 +199,7 @@ def test_report_names_the_data_builds_a_group_trained_on():
     assert summarize([run(0, "")])[0]["data"] == "-"  # a record without the hash
 
 
+@pytest.mark.slow
 def test_train_locks_its_folder_before_loading_data_and_leaves_none_on_bad_input(tmp_path):
     out = tmp_path / "run"
     train_cmd = [sys.executable, "-m", "bosa.cli", "train", "--algo", "bc", "--target", "no-such-data", "--out", str(out)]
@@ -234,6 +239,7 @@ def test_a_stopped_sweep_stops_the_run_it_started(tmp_path, data_file):
     assert runlock.holder(runs[0].out) is None  # the child is gone: a rerun can resume the folder
 
 
+@pytest.mark.slow
 def test_two_sweeps_of_one_spec_share_its_runs(tmp_path, data_file):
     """Started together, the two sweeps train each run once between them: a run the other sweep
     trains or has finished is skipped, and neither fails."""

@@ -6,11 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from bosa import train
 from bosa.data import save
 from hopper_controller import rollouts
 
 SCRIPT = Path(__file__).parent.parent / "scripts" / "diagnostics" / "tier_agreement.py"
+pytestmark = pytest.mark.slow  # trains BOSA runs and runs the script on them
 TINY = ["vae_hidden=16", "hidden=16,16", "ensemble=2", "filter_samples=2", "steps=20", "chunk=10", "eval_every=20", "eval_episodes=1"]
 
 

@@ -57,6 +57,7 @@ else:
 """
 
 
+@pytest.mark.slow
 def test_resume_after_kill_gives_bit_identical_parameters(tmp_path, data_file):
     # Separate processes sharing a persistent compilation cache: compiled once, then reused.
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
@@ -80,6 +81,7 @@ def test_resume_after_kill_gives_bit_identical_parameters(tmp_path, data_file):
     assert _rows(killed / "evals.csv") == _rows(straight / "evals.csv")
 
 
+@pytest.mark.slow
 def test_nan_in_a_batch_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     td3bc = algos.get("td3bc")
 
@@ -171,6 +173,7 @@ def test_eval_and_checkpoint_every_zero_mean_only_at_the_end(tmp_path):
     assert checkpoint.load_meta(tmp_path / "run" / "checkpoints" / "main.ckpt")["step"] == 30
 
 
+@pytest.mark.slow
 def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     sets = ["hidden=8", "batch_size=16", "steps=20", "chunk=10", "eval_every=1000", "eval_episodes=1"]
     train.run("td3bc", str(data_file), out=tmp_path / "r", sets=sets, progress=False)
@@ -191,6 +194,7 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     assert os.path.exists(tmp_path / "r" / "tb" / "main")
 
 
+@pytest.mark.slow
 def test_a_task_without_per_task_settings_says_so(tmp_path, capsys):
     data = rollouts(200)
     save(data.replace(metadata={"env": "hopper"}), tmp_path / "no-quality.npz")
@@ -204,6 +208,7 @@ def _state_bytes(run_dir, phase):
     return serialization.msgpack_serialize(raw["state"])
 
 
+@pytest.mark.slow
 def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file, monkeypatch, capsys):
     """SPOT publishes its behavior CVAE; BOSA on the same rows and seed copies it and ends exactly
     where a BOSA run that recomputes everything ends. Other code reuses nothing."""
@@ -249,6 +254,7 @@ def test_an_update_that_computes_no_metric_diverges_a_skipped_metric_does_not():
         assert bool(engine.chunk_fn(delayed, sample)(jnp.zeros(()), data, key, length)[2])
 
 
+@pytest.mark.slow
 def test_extending_a_run_that_ended_inside_a_chunk_matches_the_longer_run(tmp_path, data_file):
     sets = ["hidden=8", "batch_size=16", "chunk=10", "eval_every=0", "eval_episodes=1"]
     run = lambda name, steps, **kw: train.run("bc", str(data_file), out=tmp_path / name, sets=[*sets, f"steps={steps}"], progress=False, reuse_phases=False, **kw)
@@ -258,6 +264,7 @@ def test_extending_a_run_that_ended_inside_a_chunk_matches_the_longer_run(tmp_pa
     assert _state_bytes(tmp_path / "extended", "main") == _state_bytes(tmp_path / "straight", "main")
 
 
+@pytest.mark.slow
 def test_an_ensemble_stops_when_its_held_out_loss_stops_improving_and_stays_stopped(tmp_path, data_file):
     """BOSA's transition ensemble with a patience ends before its cap once the held-out rows'
     log-likelihood has not risen 0.01 nats in that many steps; resuming trains it no further; the

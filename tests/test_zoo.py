@@ -34,6 +34,7 @@ def zoo_env(tiny_run, tmp_path, monkeypatch):
     return root
 
 
+@pytest.mark.slow
 def test_tiny_sac_improves_return(tiny_run):
     root, summary = tiny_run
     curve = sac.load_curve(root / "run")
@@ -43,6 +44,7 @@ def test_tiny_sac_improves_return(tiny_run):
     assert (root / "run" / "curve.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_resume_reaches_same_params(tmp_path):
     cfg = sac.Config(hidden=16, batch=32, start_steps=500, chunk=500, snapshot_every=500, checkpoint_every=500)
     quiet = lambda m: None
@@ -63,6 +65,7 @@ def test_resume_reaches_same_params(tmp_path):
         np.testing.assert_array_equal(a[k], b[k])
 
 
+@pytest.mark.slow
 def test_target_entropy_steers_the_temperature(tmp_path):
     """Above what a 3-dim squashed Gaussian can reach (3·log 2), the temperature rises; at -dim(A) it falls."""
     quiet = lambda m: None
@@ -75,6 +78,7 @@ def test_target_entropy_steers_the_temperature(tmp_path):
     assert alphas[None] < 1.0 < alphas[6.0]  # log α starts at 0
 
 
+@pytest.mark.slow
 def test_manifest_lists_hashes_and_returns(zoo_env):
     man = collect.manifest("hopper")
     assert {"medium.npz", "expert.npz"} <= set(man["files"])
@@ -128,6 +132,7 @@ def test_replay_ends_at_d4rls_episode_count_or_the_base_env_return_fraction(tmp_
     assert collect._replay_end("hopper-mass", tmp_path, curve, 25_000, 30_000, 120.0) == (25_000, {"medium_step": 25_000})
 
 
+@pytest.mark.slow
 def test_data_make_is_deterministic_with_complete_card(zoo_env, tmp_path, monkeypatch, capsys):
     path = collect.make("hopper-medium", size=1500, seed=3)
     first = collect.load_named("hopper-medium", size=1500, seed=3)
@@ -149,6 +154,7 @@ def test_data_make_is_deterministic_with_complete_card(zoo_env, tmp_path, monkey
     assert np.abs(first.actions).max() <= 1.0
 
 
+@pytest.mark.slow
 def test_medium_replay_and_medium_expert_layout(zoo_env):
     me = collect.load_named("hopper-medium-expert", size=2000)
     assert len(me) == 2000 and (me.timeouts[999] or me.terminals[999])
@@ -160,6 +166,7 @@ def test_medium_replay_and_medium_expert_layout(zoo_env):
     assert rnd.metadata["policy"] == "uniform random actions"
 
 
+@pytest.mark.slow
 def test_reexported_policies_are_not_served_stale_datasets(zoo_env, tmp_path, monkeypatch):
     first = collect.make("hopper-medium", size=300)
     policies = tmp_path / "policies"
@@ -174,6 +181,7 @@ def test_reexported_policies_are_not_served_stale_datasets(zoo_env, tmp_path, mo
     assert row["cached"] == "size300-seed0"  # the stale file is not listed
 
 
+@pytest.mark.slow
 def test_corrupted_policy_is_refused(zoo_env, tmp_path, monkeypatch):
     policies = tmp_path / "policies"
     subprocess.run(["cp", "-r", str(zoo_env / "policies"), str(policies)], check=True)
