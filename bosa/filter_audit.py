@@ -25,7 +25,7 @@ import jax
 import numpy as np
 from scipy.stats import rankdata
 
-from bosa import checkpoint
+from bosa import atomic, checkpoint, plotting
 from bosa.algos import bosa, common, transition_filter
 from bosa.data import SOURCE, TARGET, Dataset, fingerprint, oracle
 from bosa.engine.chunk import init_state, make_spec, phase_key
@@ -124,18 +124,13 @@ def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: in
         },
     }  # fmt: skip
     figure(run_dir / "filter.png", logp, mismatch, mixed.domain, truth.restorable, config.filter_threshold, tolerance, seed)
-    checkpoint.atomic_write_json(run_dir / "filter.json", out)
+    atomic.write_json(run_dir / "filter.json", out)
     return out
 
 
 def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tolerance: float, seed: int) -> Path:
     """The filter's log T̂ against the oracle's mismatch, one colour per domain (a sample of rows)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plotting.axes((6.4, 4.2))
     shown = []
     for value, name, colour in ((SOURCE, "source", "tab:orange"), (TARGET, "target", "tab:blue")):
         rows = _sample(np.flatnonzero((domain == value) & restorable), seed + value)[:4000]
@@ -150,10 +145,7 @@ def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tol
     ax.set_ylabel("filter's min-ensemble log T̂(s'|s,a)")
     ax.set_title("What the filter sees against what the simulator knows")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, markerscale=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return plotting.save(fig, path, dpi=90)
 
 
 def write_for_run(run_dir: Path, mixed: Dataset, env: str, seed: int, outside: Dataset | None) -> dict | None:

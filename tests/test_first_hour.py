@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from bosa import algos, cli, data, engine, envs, report
+from bosa import algos, cli, data, engine, envs
 from bosa.data import save
 from bosa import rates
 from bosa.engine import plan
 from bosa.engine.loop import run_phases
 from bosa.progress import Progress
 from bosa.errors import UserError
+from bosa.results import figures
 from bosa.zoo import collect
 from hopper_controller import rollouts
 
@@ -71,6 +72,7 @@ def test_the_plan_names_each_phase_its_steps_and_where_they_come_from(monkeypatc
     assert lines["evaluate main"].split()[3:6] == ["4", "×", "5"]  # every 500 of 2000 updates, 5 episodes
 
 
+@pytest.mark.slow
 def test_the_plan_counts_a_published_or_named_phase_as_copied(monkeypatch, capsys, tmp_path, data_file):
     tiny = [x for s in [*TINY, "vae_steps=20", "vae_hidden=8", "vae_batch_size=16"] for x in ("--set", s)]
     spot = ["train", "--algo", "spot", "--target", data_file, *tiny]
@@ -118,6 +120,7 @@ def test_quick_is_a_set_of_overrides_every_algorithm_accepts():
     assert "bc_steps=500" in plan.quick_sets(algos.get("cql")) and "vae_hidden=256" in plan.quick_sets(algos.get("bosa"))
 
 
+@pytest.mark.slow
 def test_a_log_gets_plain_progress_lines_and_the_run_records_its_rates(monkeypatch, capsys, tmp_path, data_file):
     argv = ["train", "--algo", "td3bc", "--target", data_file, "--out", tmp_path / "run", "--no-reuse"]
     code, _, err = _bosa(monkeypatch, capsys, *argv, *(x for s in [*TINY, "eval_every=10"] for x in ("--set", s)))
@@ -163,6 +166,7 @@ def test_train_help_names_the_algorithms_and_the_new_flags():
     assert "--quick" in result.output and "main phase only" in result.output
 
 
+@pytest.mark.slow
 def test_evaluations_fall_on_eval_every_and_keep_the_random_keys(tmp_path):
     algo = algos.get("td3bc")
     runs = {}
@@ -208,6 +212,6 @@ def test_halfcheetah_builds_quietly_and_leaves_no_mujoco_log(tmp_path, monkeypat
 
 def test_a_single_evaluation_is_drawn_and_labelled(tmp_path):
     one = [{"step": 20, "normalized_mean": 3.0, "normalized_std": 0.5}]
-    assert report.curve_label("td3bc", one) == "td3bc (1 evaluation)" and report.curve_label("td3bc", one * 2) == "td3bc"
-    report.plot({"td3bc": one}, tmp_path / "report.png", "one point")
+    assert figures.curve_label("td3bc", one) == "td3bc (1 evaluation)" and figures.curve_label("td3bc", one * 2) == "td3bc"
+    figures.learning_curves({"td3bc": one}, tmp_path / "report.png", "one point")
     assert (tmp_path / "report.png").stat().st_size > 0

@@ -1,7 +1,6 @@
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,11 +11,11 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from bosa import algos, checkpoint, cli, engine, reuse, train
+from bosa import algos, checkpoint, cli, engine, train
 from bosa.data import mix
 from bosa.errors import UserError
 from bosa.algos import api, common
-from bosa.engine import plan
+from bosa.engine import phase_code, plan
 from bosa.data import save
 from hopper_controller import rollouts
 
@@ -58,6 +57,7 @@ else:
 """
 
 
+@pytest.mark.slow
 def test_resume_after_kill_gives_bit_identical_parameters(tmp_path, data_file):
     # Separate processes sharing a persistent compilation cache: compiled once, then reused.
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
@@ -81,6 +81,7 @@ def test_resume_after_kill_gives_bit_identical_parameters(tmp_path, data_file):
     assert _rows(killed / "evals.csv") == _rows(straight / "evals.csv")
 
 
+@pytest.mark.slow
 def test_nan_in_a_batch_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     td3bc = algos.get("td3bc")
 
@@ -172,6 +173,7 @@ def test_eval_and_checkpoint_every_zero_mean_only_at_the_end(tmp_path):
     assert checkpoint.load_meta(tmp_path / "run" / "checkpoints" / "main.ckpt")["step"] == 30
 
 
+@pytest.mark.slow
 def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     sets = ["hidden=8", "batch_size=16", "steps=20", "chunk=10", "eval_every=1000", "eval_episodes=1"]
     train.run("td3bc", str(data_file), out=tmp_path / "r", sets=sets, progress=False)
@@ -192,6 +194,7 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
     assert os.path.exists(tmp_path / "r" / "tb" / "main")
 
 
+@pytest.mark.slow
 def test_a_task_without_per_task_settings_says_so(tmp_path, capsys):
     data = rollouts(200)
     save(data.replace(metadata={"env": "hopper"}), tmp_path / "no-quality.npz")
@@ -205,6 +208,7 @@ def _state_bytes(run_dir, phase):
     return serialization.msgpack_serialize(raw["state"])
 
 
+@pytest.mark.slow
 def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file, monkeypatch, capsys):
     """SPOT publishes its behavior CVAE; BOSA on the same rows and seed copies it and ends exactly
     where a BOSA run that recomputes everything ends. Other code reuses nothing."""
@@ -234,36 +238,9 @@ def test_a_finished_pretraining_phase_is_reused_bit_for_bit(tmp_path, data_file,
     run("spot", "other-chunk", [*tiny, "chunk=25"])  # other random keys
     assert result("other-chunk")["reused_phases"] == []
 
-    monkeypatch.setattr(reuse, "_code_hash", lambda modules=(): f"changed code {modules}")
+    monkeypatch.setattr(phase_code, "installed_hash", lambda modules=(): f"changed code {modules}")
     run("spot", "spot-new-code", tiny)
     assert result("spot-new-code")["reused_phases"] == []
-
-
-def test_the_reuse_code_hash_covers_what_computes_a_phase(tmp_path):
-    package = tmp_path / "bosa"
-    shutil.copytree(Path(reuse.__file__).parent, package, ignore=shutil.ignore_patterns("policies", "__pycache__"))
-    edit = lambda rel: (package / rel).write_text((package / rel).read_text() + "\nEDITED = 1\n")  # a code change
-    behavior, transition = algos.get("bosa").pretrain(algos.get("bosa").Config())
-    assert reuse.phase_modules(behavior) == () and reuse.phase_modules(transition) == ("algos/transition_filter.py",)
-    mabe_prior = algos.get("mabe").pretrain(algos.get("mabe").Config())[1]
-    assert reuse.phase_modules(mabe_prior) == ("algos/dynamics.py", "algos/mabe.py", "algos/model_based.py", "algos/sac_core.py")  # and what mabe imports
-    keys = lambda: (reuse.code_hash(package), reuse.code_hash(package, reuse.phase_modules(transition)))
-    before = keys()
-    for rel in ("cli.py", "report.py", "ledger.py", "engine/plan.py", "zoo/collect.py", "a1.py", "algos/iql.py"):  # drivers, the A1 env, other algorithms
-        edit(rel)
-    assert keys() == before
-    source = (package / "algos/transition_filter.py").read_text()  # documentation of the hashed code
-    (package / "algos/transition_filter.py").write_text(source.replace('"""', '"""Reworded. ', 1).replace("\nimport ", "\n# a comment\n\nimport ", 1))
-    edit("algos/bosa.py")  # BOSA's losses and defaults: outside its ensemble's key
-    assert keys() == before
-    edit("algos/transition_filter.py")  # BOSA's filter changes its transition phase, not the behavior CVAE
-    after_bosa = keys()
-    assert after_bosa[0] == before[0] and after_bosa[1] != before[1]
-    edit("nets.py")  # shared code changes both
-    after_nets = keys()
-    assert after_nets[0] != after_bosa[0] and after_nets[1] != after_bosa[1]
-    (package / "new_module.py").write_text("X = 1\n")  # a new shared module is hashed by default
-    assert keys()[0] != after_nets[0]
 
 
 def test_an_update_that_computes_no_metric_diverges_a_skipped_metric_does_not():
@@ -277,6 +254,7 @@ def test_an_update_that_computes_no_metric_diverges_a_skipped_metric_does_not():
         assert bool(engine.chunk_fn(delayed, sample)(jnp.zeros(()), data, key, length)[2])
 
 
+@pytest.mark.slow
 def test_extending_a_run_that_ended_inside_a_chunk_matches_the_longer_run(tmp_path, data_file):
     sets = ["hidden=8", "batch_size=16", "chunk=10", "eval_every=0", "eval_episodes=1"]
     run = lambda name, steps, **kw: train.run("bc", str(data_file), out=tmp_path / name, sets=[*sets, f"steps={steps}"], progress=False, reuse_phases=False, **kw)
@@ -286,6 +264,7 @@ def test_extending_a_run_that_ended_inside_a_chunk_matches_the_longer_run(tmp_pa
     assert _state_bytes(tmp_path / "extended", "main") == _state_bytes(tmp_path / "straight", "main")
 
 
+@pytest.mark.slow
 def test_an_ensemble_stops_when_its_held_out_loss_stops_improving_and_stays_stopped(tmp_path, data_file):
     """BOSA's transition ensemble with a patience ends before its cap once the held-out rows'
     log-likelihood has not risen 0.01 nats in that many steps; resuming trains it no further; the

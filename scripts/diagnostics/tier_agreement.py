@@ -8,7 +8,7 @@ Held-out rows are target transitions that the 10% subset left out: neither run t
 Log-likelihoods are importance-sampled (`nets.Density.log_prob`, 10 latents) in normalized units;
 the transition figure is the ensemble's minimum, the filter's statistic. The cut sets come from
 each run's `columns-transition.npz` over D_mix's source rows.
-  python scripts/tier_agreement.py RUN_A [RUN_B] [--rows 10000] [--json OUT.json]
+  python scripts/diagnostics/tier_agreement.py RUN_A [RUN_B] [--rows 10000] [--json OUT.json]
 RUN_A and RUN_B: BOSA run directories of one task and seed (SPOT runs give the behavior CVAE only).
 """
 
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bosa import algos, checkpoint, zoo
+from bosa import algos, atomic, checkpoint, zoo
 from bosa.algos import api
 from bosa.algos.transition_filter import transition_logp
 from bosa.engine.config import from_dict
@@ -121,7 +121,7 @@ def main():
             jaccard = f", cut-set Jaccard {row['cut_jaccard']:.3f}" if "cut_jaccard" in row else ""
             print(f"exp(ε'_th) {g:g}: target pass {rates(row['target_pass'])}, source pass {rates(row['source_pass'])}{jaccard}")
     if a.json:
-        checkpoint.atomic_write_json(a.json, result)
+        atomic.write_json(a.json, result)
 
 
 if __name__ == "__main__":
