@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 
 import jax
 import numpy as np
 from flax import serialization
+
+from bosa.errors import UserError
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -22,8 +26,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:  # e.g. a full disk: a half-written temp file would keep it full
+    except BaseException as err:  # e.g. a full disk: a half-written temp file would keep it full
         tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError) and err.filename is None:  # name the file, not just "[Errno 28]"
+            raise OSError(err.errno, err.strerror, str(path)) from None
         raise
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
@@ -50,15 +56,124 @@ def save(path: str | os.PathLike, state, **meta) -> None:
         "state": serialization.to_state_dict(jax.device_get(state)),
         "meta": json.dumps(meta, default=_jsonable),
     }
-    atomic_write_bytes(path, serialization.msgpack_serialize(payload))
+    if Path(path).suffix == ".ckpt":
+        keep_previous(path)
+    atomic_write_bytes(path, seal(serialization.msgpack_serialize(payload)))
 
 
 def load(path: str | os.PathLike, template):
     """Restore (state shaped like `template`, meta). `template` gives the tree structure."""
-    raw = serialization.msgpack_restore(Path(path).read_bytes())
-    state = serialization.from_state_dict(template, raw["state"])
+    raw = _restore(path)
+    try:
+        state = serialization.from_state_dict(template, raw["state"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise DamagedCheckpoint(f"{path}: does not fit this run's config.json ({' '.join(str(err).split())[:200]})") from None
+    check_shapes(path, template, state)
     return state, json.loads(raw["meta"])
 
 
 def load_meta(path: str | os.PathLike) -> dict:
-    return json.loads(serialization.msgpack_restore(Path(path).read_bytes())["meta"])
+    return json.loads(_restore(path)["meta"])
+
+
+# --- checksums: a checkpoint ends in MAGIC and the sha256 of what precedes it ---------------------
+
+MAGIC = b"\nbosa-sha256:"
+TRAILER = len(MAGIC) + 64
+
+
+class DamagedCheckpoint(UserError):
+    """A checkpoint that fails its checksum, is cut short, or does not fit the run's configs."""
+
+
+def seal(body: bytes) -> bytes:
+    """`body` with its checksum appended, so that a flipped or missing byte is noticed on read."""
+    return body + MAGIC + hashlib.sha256(body).hexdigest().encode()
+
+
+def unseal(path: str | os.PathLike, hint: bool = True) -> bytes:
+    """The body of a sealed file, its checksum verified (a file written before checksums: as is).
+    With `hint`, a damaged file's error names an intact previous checkpoint."""
+    raw = Path(path).read_bytes()
+    if raw[-TRAILER:-64] != MAGIC:
+        return raw
+    body = raw[:-TRAILER]
+    if hashlib.sha256(body).hexdigest().encode() != raw[-64:]:
+        raise DamagedCheckpoint(f"{path}: checksum mismatch, the file is damaged{_recovery(path) if hint else ''}")
+    return body
+
+
+def _restore(path, hint: bool = True) -> dict:
+    """The checkpoint's {state, meta}."""
+    body = unseal(path, hint)
+    try:
+        raw = serialization.msgpack_restore(body)
+        json.loads(raw["meta"])
+        raw["state"]
+    except Exception:  # msgpack raises several types on a cut-short file
+        raise DamagedCheckpoint(f"{path}: not a complete checkpoint (truncated or overwritten){_recovery(path) if hint else ''}") from None
+    return raw
+
+
+def previous(path: str | os.PathLike) -> Path:
+    """Where `save` keeps the checkpoint a new one replaced."""
+    return Path(path).with_name(f"{Path(path).name}.prev")
+
+
+def keep_previous(path: str | os.PathLike) -> None:
+    """Keep the current checkpoint at `previous(path)` (a hard link: no copy), atomically."""
+    path, prev = Path(path), previous(path)
+    if not path.exists():
+        return
+    tmp = prev.with_name(f".{prev.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:  # a filesystem without hard links
+        shutil.copyfile(path, tmp)
+    os.replace(tmp, prev)
+
+
+def intact(path: str | os.PathLike) -> bool:
+    """Whether `path` exists and passes its checksum and a full read."""
+    try:
+        return Path(path).exists() and bool(_restore(path, hint=False))
+    except DamagedCheckpoint:
+        return False
+
+
+def _recovery(path) -> str:
+    prev = previous(path)
+    if not intact(prev):
+        return ""
+    step = json.loads(_restore(prev, hint=False)["meta"]).get("step")
+    return f"; the previous checkpoint {prev.name} (step {step}) is intact: --resume goes on from it"
+
+
+def recover(path: str | os.PathLike) -> bool:
+    """Put the intact previous checkpoint back in place of a damaged `path`; False if there is none."""
+    if intact(path) or not intact(previous(path)):
+        return False
+    os.replace(previous(path), path)
+    return True
+
+
+def check_shapes(path, template, state) -> None:
+    """A leaf whose shape differs from the template's: config.json was edited (e.g. `hidden`)."""
+    flat_t = serialization.to_state_dict(template)
+    flat_s = serialization.to_state_dict(state)
+    for key, want, got in _leaves(flat_t, flat_s):
+        if np.shape(want) != np.shape(got):
+            raise DamagedCheckpoint(
+                f"{path}: '{key}' has shape {np.shape(got)}, the run's config.json makes {np.shape(want)}: "
+                "config.json does not match its checkpoints"
+            )
+
+
+def _leaves(a, b, prefix=""):
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in a:
+            if k in b:
+                yield from _leaves(a[k], b[k], f"{prefix}{k}/")
+    else:
+        yield prefix.rstrip("/"), a, b

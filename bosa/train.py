@@ -7,7 +7,6 @@ trains (`bosa.engine.train`). Library users who hold `Dataset`s call the engine 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -15,7 +14,8 @@ from typing import Sequence
 from bosa import algos, data, engine, envs, zoo
 from bosa import ledger as bosa_ledger
 from bosa.algos import api
-from bosa.engine import plan
+from bosa.data.mix import noise_amplitude
+from bosa.engine import plan, rundir
 from bosa.errors import UserError
 from bosa.zoo import collect
 
@@ -49,8 +49,10 @@ def run(
     is skipped, one that another cell of the tier holds is copied from it, and a finished run is
     recorded there (`bosa.ledger`)."""
     stored, base = out / "config.json" if out else None, None
+    for note in rundir.recover_checkpoints(out) if resume and out else ():  # before the plan reads them
+        print(f"note: {note}", file=sys.stderr)
     if resume and algo is None and target is None and stored and stored.exists():
-        base = json.loads(stored.read_text())
+        base = rundir.read_record(stored)
         d = base["data"]
         algo, target, target_fraction, sources, seed, env = base["algo"], d["target"], d["target_fraction"], d["sources"], base["seed"], base["env"]
     if algo is None or target is None:
@@ -71,6 +73,9 @@ def run(
     algorithm = algos.get(algo, sets)
     engine.resolve(algorithm, sets)  # reject bad --set before loading any data
     engine.check_seed(seed)
+    for s in sources:
+        if data.is_augmentation(s) and s.startswith("noise"):
+            noise_amplitude(s)
     if not 0 < target_fraction <= 1:
         raise UserError(f"--target-fraction must be in (0, 1], got {target_fraction}")
     tgt = None if zoo.is_name(target) else zoo.load(target)  # a zoo name is built after the plan

@@ -25,14 +25,22 @@ def is_augmentation(spec: str) -> bool:
     return kind == "noise" or (kind == "pseudo-model" and not arg)
 
 
+def noise_amplitude(spec: str) -> float:
+    """The amplitude of `noise:AMPLITUDE`: a positive, finite number (NaN would write NaN rows)."""
+    arg = spec.partition(":")[2]
+    try:
+        amplitude = float(arg)
+    except ValueError:
+        raise UserError(f"--source noise:AMPLITUDE needs a number, got '{spec}'") from None
+    if not 0 < amplitude < float("inf"):
+        raise UserError(f"--source {spec}: the amplitude must be a positive number, got {arg}")
+    return amplitude
+
+
 def augmentation(spec: str, target: Dataset, seed: int = 0) -> Dataset:
     """The source `spec` (`noise:AMPLITUDE` or `pseudo-model`) generated from `target`."""
-    kind, _, arg = spec.partition(":")
-    if kind == "noise":
-        try:
-            return augment.noise_source(target, float(arg), seed=seed)
-        except ValueError:
-            raise UserError(f"--source noise:AMPLITUDE needs a number, got '{spec}'") from None
+    if spec.partition(":")[0] == "noise":
+        return augment.noise_source(target, noise_amplitude(spec), seed=seed)
     return augment.pseudo_model_source(target, seed=seed)
 
 

@@ -35,7 +35,7 @@ class TrainConfig:
 
 
 # The obvious ranges of settings, by field name (or by ending, those starting with "_"): every
-# algorithm's Config names its counts, sizes, rates and fractions alike. The first match rules. A
+# algorithm's Config names its counts, sizes, rates and fractions alike. Every match applies. A
 # pre-training stage's steps may be 0 (the stage is skipped); a learning rate may be 0 (lam_lr=0
 # fixes BOSA's λ).
 RANGES = (
@@ -46,23 +46,47 @@ RANGES = (
          "_samples", "ensemble", "elites", "n_actions", "horizon", "policy_delay", "retain_updates"),
         "at least 1", lambda v: v >= 1,
     ),  # fmt: skip
-    (("discount", "tau", "expectile", "_ratio", "_fraction"), "in [0, 1]", lambda v: 0 <= v <= 1),
+    (("discount", "tau", "expectile", "lmbda", "_ratio", "_fraction"), "in [0, 1]", lambda v: 0 <= v <= 1),
     (("dropout", "_dropout", "_holdout"), "in [0, 1)", lambda v: 0 <= v < 1),
+    (
+        ("lam", "lam_init", "policy_slack", "policy_noise", "noise_clip", "alpha", "phi", "penalty", "eta", "temperature",
+         "awr_beta", "delta_clip", "classifier_noise", "_weight"),
+        "at least 0", lambda v: v >= 0,
+    ),  # fmt: skip
+    (("batch_size", "_batch_size", "rollout_batch"), "at most 10^7", lambda v: v <= 10**7),
 )
+ROWS = ("all", "target", "source")
 SEEDS = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits: a larger seed would repeat a smaller one's run
 
 
+def choices() -> dict[str, tuple[str, ...]]:
+    """The allowed values of every text setting, by field name."""
+    from bosa.algos import NAMES, bosa, dynamics
+
+    return {
+        "density": ("elbo", "iwae"), "policy_term": bosa.POLICY_TERMS, "policy_constraint": bosa.CONSTRAINTS,
+        "value_bound": bosa.VALUE_BOUNDS, "termination": tuple(dynamics.TERMINATIONS), "model_rows": ROWS,
+        "prior_rows": ROWS, "pretrain_rows": ROWS, "base": NAMES,
+    }  # fmt: skip
+
+
 def validate(config) -> None:
-    """Reject a setting outside its obvious range (`RANGES`; any float: NaN), naming it: here,
-    before a run folder exists, rather than when a chunk divides by it or trains on empty batches."""
+    """Reject a setting outside its obvious range (`RANGES`; any float: NaN; a text setting: its
+    `choices`; a list of widths: empty), naming it: here, before a run folder exists or any phase
+    trains, rather than when a chunk divides by it or an init reads it."""
+    allowed = choices()
     for field in dataclasses.fields(config):
         value = getattr(config, field.name)
+        if isinstance(value, str) and field.name in allowed and value not in allowed[field.name]:
+            raise UserError(f"{field.name} must be one of {', '.join(allowed[field.name])}, got {value!r}")
+        if isinstance(value, tuple) and not value:
+            raise UserError(f"{field.name} must list at least one value, got none")
         for v in value if isinstance(value, tuple) else (value,):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 continue
-            rule = next((r for r in RANGES if any(field.name == n or n[0] == "_" and field.name.endswith(n) for n in r[0])), None)
-            if rule is not None and not rule[2](v):
-                raise UserError(f"{field.name} must be {rule[1]}, got {v}")
+            for rule in (r for r in RANGES if any(field.name == n or n[0] == "_" and field.name.endswith(n) for n in r[0])):
+                if not rule[2](v):
+                    raise UserError(f"{field.name} must be {rule[1]}, got {v}")
             if math.isnan(v):
                 raise UserError(f"{field.name} must be a number, got {v}")
 

@@ -16,6 +16,7 @@ import csv
 import dataclasses
 import io
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -86,18 +87,22 @@ def train(
         data = mix(data)
     if env is not None:  # None: a problem without a simulator (no evaluation), e.g. a toy MDP
         envs.parse_variant(env)
+    check_batches(run_phases(algo, config, train_cfg), data)
     record = rundir.run_record(algo, config, train_cfg, seed, env, data, data_info)
     with runlock.hold(out):
-        before = set(out.iterdir())
+        before, kept = set(out.iterdir()), rundir.snapshot(out)
         try:
             return _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases, phases_from)
         except BaseException:
             rundir.remove_unsaved(out, before)
+            rundir.restore_unchanged(out, kept)
             raise
 
 
 def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, record, reuse_phases, phases_from):
     """`train`'s body, run while this process holds the run folder's lock."""
+    for note in rundir.recover_checkpoints(out) if resume else ():
+        print(f"note: {note}", file=sys.stderr)
     resuming = rundir.prepare_dir(out, record, resume, {"config": asdict(type(config)()), "train": asdict(TrainConfig())})
     (out / "result.json").unlink(missing_ok=True)  # a resumed run may be extended
     t0, wall_before = time.perf_counter(), rundir.stored_wall_time(out) if resuming else 0.0
@@ -120,6 +125,16 @@ def _train(algo, data, env, out, config, train_cfg, seed, resume, progress, reco
     result = {"steps": train_cfg.steps, "wall_s": run.wall(), "reused_phases": reused, "phase_steps": trained, "last_eval": last}
     checkpoint.atomic_write_json(out / "result.json", result)
     return state
+
+
+def check_batches(phases, data: Dataset) -> None:
+    """Refuse a phase whose batch is larger than the rows it samples from (a setting mistaken by
+    orders of magnitude: the device would run out of memory, or train on repeats of a few rows)."""
+    n_source = int((data.domain != 0).sum())
+    rows = {"all": len(data), "target": len(data) - n_source, "source": n_source}
+    for phase in phases:
+        if phase.steps and rows[phase.rows] and phase.batch_size > rows[phase.rows]:
+            raise UserError(f"phase '{phase.name}': a batch of {phase.batch_size:,} rows is larger than the {rows[phase.rows]:,} {phase.rows} rows it samples from; lower its batch size")
 
 
 def _last_step(metrics_csv: Path) -> int:
@@ -274,7 +289,7 @@ def phases_from_run(src: Path, algo, config, train_cfg, seed, record, phases) ->
     engine, a BOSA variant on the ensemble a run fitted for hours)."""
     if not (src / "config.json").exists():
         raise UserError(f"--phases-from {src}: not a run directory (no config.json)")
-    theirs = json.loads((src / "config.json").read_text())
+    theirs = rundir.read_record(src / "config.json")
     pairs = {"algo": (theirs["algo"], algo.name), "seed": (theirs["seed"], seed), "data sha256": (theirs["data"]["sha256"], record["data"]["sha256"]), "chunk": (theirs["train"]["chunk"], train_cfg.chunk)}  # fmt: skip
     differ = [f"{k} {a!r} there, {b!r} here" for k, (a, b) in pairs.items() if a != b]
     if differ:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import jax
@@ -11,6 +10,7 @@ import numpy as np
 
 from bosa import checkpoint, evaluate
 from bosa.algos import api
+from bosa.engine import rundir
 from bosa.engine.chunk import init_state
 from bosa.engine.config import from_dict
 from bosa.errors import UserError
@@ -31,7 +31,7 @@ def load_run(run_dir: str | Path):
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise UserError(f"{run_dir} is not a run directory (no config.json)")
-    record = json.loads((run_dir / "config.json").read_text())
+    record = rundir.read_record(run_dir / "config.json")
     ckpt = run_dir / "checkpoints" / "main.ckpt"
     if not ckpt.exists():
         raise UserError(f"{run_dir} has no main-phase checkpoint yet")
@@ -45,6 +45,8 @@ def load_run(run_dir: str | Path):
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10) -> tuple[dict, dict]:
     """Evaluate a run's latest main-phase policy in its target env: (summary, config.json record)."""
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
     algo, state, record = load_run(run_dir)
     policy = jax.jit(algo.act)
     result = evaluate.evaluate(lambda obs: np.asarray(policy(state, obs)), record["env"], episodes, record["seed"])

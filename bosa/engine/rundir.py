@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import bosa
-from bosa import checkpoint
+from bosa import checkpoint, schema
 from bosa.data import SOURCE, TARGET, fingerprint
 from bosa.errors import UserError
 
@@ -65,11 +65,14 @@ class CsvLog:
             rows = list(csv.DictReader(self.path.open()))
             self.fields += [k for k in row if k not in self.fields]
             self._rewrite(rows)
-        with self.path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, self.fields)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        try:
+            with self.path.open("a", newline="") as f:
+                writer = csv.DictWriter(f, self.fields)
+                if new:
+                    writer.writeheader()
+                writer.writerow(row)
+        except OSError as err:  # a full disk: name the file
+            raise OSError(err.errno, err.strerror, str(self.path)) from None
 
 
 def chunk_means(metrics: dict) -> dict:
@@ -99,6 +102,27 @@ def run_record(algo, config, train_cfg, seed, env, data, data_info) -> dict:
     }
 
 
+def read_record(path: Path) -> dict:
+    """A run's config.json through its schema: the record's sections by type, then the algorithm's
+    and the engine's settings by field, type and range. A hand-edited or cut-short file is one
+    line naming it and the key."""
+    from bosa import algos
+    from bosa.engine.config import TrainConfig, from_dict, validate
+
+    record = schema.run_config(path)
+    try:
+        algo = algos.get(record["algo"], [f"base={record['config']['base']}"] if "base" in record["config"] else [])
+    except UserError as err:
+        raise UserError(f"{path}: 'algo': {err}") from None
+    for section, cls in (("config", algo.Config), ("train", TrainConfig)):
+        schema.fields(cls, record[section], str(path), section)
+        try:
+            validate(from_dict(cls, record[section]))
+        except UserError as err:
+            raise UserError(f"{path}: {section}.{err}") from None
+    return record
+
+
 def differences(a: dict, b: dict, prefix: str = "") -> dict:
     """{dotted key: (a value, b value)} where the record sections `b` defines differ."""
     out = {}
@@ -118,7 +142,7 @@ def prepare_dir(out: Path, record: dict, resume: bool, defaults: dict) -> bool:
     if path.exists():
         if not resume:
             raise UserError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        stored = json.loads(path.read_text())
+        stored = read_record(path)
         new, defaults = json.loads(json.dumps([record, defaults], default=checkpoint._jsonable))
         stored |= {section: {**fields, **stored.get(section, {})} for section, fields in defaults.items()}
         new["train"]["steps"] = stored["train"]["steps"]  # extending a run with more steps is allowed
@@ -143,6 +167,35 @@ def remove_unsaved(out: Path, before: set[Path]) -> None:
         return
     for path in set(out.iterdir()) - before:
         shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
+def snapshot(out: Path) -> dict:
+    """What a refused command must leave as it was: config.json and result.json, and the
+    checkpoints' identities (a command that saved none trained nothing)."""
+    files = {name: (out / name).read_bytes() for name in ("config.json", "result.json") if (out / name).exists()}
+    return {"files": files, "checkpoints": _checkpoint_stats(out)}
+
+
+def restore_unchanged(out: Path, before: dict) -> None:
+    """After a failed command that saved no checkpoint, put back config.json and result.json."""
+    if not out.is_dir() or _checkpoint_stats(out) != before["checkpoints"]:
+        return
+    for name, data in before["files"].items():
+        if not (out / name).exists() or (out / name).read_bytes() != data:
+            checkpoint.atomic_write_bytes(out / name, data)
+
+
+def _checkpoint_stats(out: Path) -> dict:
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns, p.stat().st_size) for p in (out / "checkpoints").glob("*.ckpt")}
+
+
+def recover_checkpoints(out: Path) -> list[str]:
+    """Replace every damaged checkpoint of run `out` by its intact previous one; a note for each."""
+    notes = []
+    for ckpt in sorted((out / "checkpoints").glob("*.ckpt")):
+        if checkpoint.recover(ckpt):
+            notes.append(f"{ckpt}: damaged; resuming from the previous checkpoint (step {checkpoint.load_meta(ckpt).get('step')})")
+    return notes
 
 
 def column_summary(name: str, columns: dict, domain: np.ndarray) -> dict:
