@@ -36,9 +36,7 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 import shutil
-import tempfile
 import warnings
 import zipfile
 from contextlib import contextmanager
@@ -49,6 +47,7 @@ import numpy as np
 
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.data.validate import check
+from bosa import files
 from bosa.errors import UserError
 
 KEYS = (*FIELDS, "domain")
@@ -75,7 +74,9 @@ def load(target: str | os.PathLike, variant: str | None = None, max_episode_step
 def save(dataset: Dataset, target: str | os.PathLike) -> None:
     """Write `dataset` to `target` atomically, in the format `detect` picks."""
     fmt = detect(target)
-    _check_room(dataset, _minari_location(target)[0] if fmt == "minari" else Path(target))
+    dest = _minari_location(target)[0] if fmt == "minari" else Path(target)
+    files.sweep_staging(dest.parent)  # what a killed writer left
+    _check_room(dataset, dest)
     _WRITERS[fmt](dataset, target)
 
 
@@ -84,6 +85,7 @@ def _check_room(dataset: Dataset, dest: Path) -> None:
     (leaving their temp files behind). Every format stores the arrays uncompressed, plus headers."""
     need = int(1.1 * sum(v.nbytes for v in dataset.arrays().values())) + 2**20
     folder = next(p for p in (dest.parent, *dest.parent.parents) if p.exists())
+    files.need_writable(folder, dest)
     free = shutil.disk_usage(folder).free
     if need > free:
         raise UserError(f"{dest}: needs about {need / 1e6:.1f} MB but {folder} has {free / 1e6:.1f} MB free")
@@ -164,7 +166,7 @@ def _atomic_file(path: Path):
     """Yield a temp path beside `path`; rename it over `path` only if the block succeeds."""
     if path.is_dir():
         raise UserError(f"{path}: is a folder; name the file to write")
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+    tmp = path.parent / files.staging_name(path.name)
     try:
         with _named(path):
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -206,7 +208,7 @@ def _plain(x):
 
 def _need_file(path: Path) -> None:
     if not path.is_file():
-        raise UserError(f"{path}: no such file")
+        raise UserError(f"{path}: {files.not_a_file(path)}")
 
 
 # --- D4RL HDF5 -------------------------------------------------------------------------------
@@ -219,12 +221,19 @@ def _read_hdf5(target) -> tuple[dict, dict]:
         with h5py.File(path, "r") as f:
             arrays = {k: f[k][()] for k in KEYS if isinstance(f.get(k), h5py.Dataset)}
             if "metadata" in f.attrs:
-                return arrays, json.loads(f.attrs["metadata"])
+                return arrays, _json_attribute(path, f.attrs["metadata"])
             group = f.get("metadata")
             found = _d4rl_metadata(group) if isinstance(group, h5py.Group) else {}
     except (OSError, json.JSONDecodeError) as err:
         raise UserError(f"{path}: not a readable D4RL HDF5 file ({err})") from None
     return arrays, {"d4rl": found} if found else {}
+
+
+def _json_attribute(path: Path, value) -> dict:
+    """The root attribute `metadata`: a JSON string (bytes too), not a number or an array."""
+    if not isinstance(value, (str, bytes)):
+        raise UserError(f"{path}: the root attribute 'metadata' should be a JSON string, got {type(value).__name__}")
+    return json.loads(value)
 
 
 def _d4rl_metadata(group: h5py.Group) -> dict:
@@ -421,7 +430,8 @@ def _write_minari(dataset: Dataset, target) -> None:
 
     with _named(root):
         root.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=".bosa-", dir=root.parent))
+        staging = root.parent / files.staging_name(root.name)
+        staging.mkdir()
         try:
             with _minari_root(staging), warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # minari warns about every optional field left out

@@ -74,7 +74,8 @@ def validate(data: Dataset | Mapping[str, np.ndarray], variant: str | None = Non
             problems.append(f"'{k}' has {int(bad.sum())} NaN/inf values (first at row {_first(bad)[0]})")
     for k in ("observations", "next_observations", "rewards"):
         v = present.get(k)
-        if v is not None and v.dtype.kind == "f":
+        if v is not None and v.dtype.kind in "biuf":  # by value: an integer array is checked alike
+            v = v.astype(np.float64)
             with np.errstate(invalid="ignore"):
                 huge = np.isfinite(v) & (np.abs(v) > MAX_MAGNITUDE)
             if huge.any():
@@ -96,7 +97,8 @@ def validate(data: Dataset | Mapping[str, np.ndarray], variant: str | None = Non
     if variant is not None:
         env_problems, low, high = _check_env(variant, obs, act)
         problems += env_problems
-    if act_dim and act.dtype.kind == "f" and act_dim == len(low):
+    if act_dim and act.dtype.kind in "biuf" and act_dim == len(low):
+        act = act.astype(np.float64)
         with np.errstate(invalid="ignore"):
             bad = (act < low) | (act > high)
         if bad.any():

@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import bosa
-from bosa import checkpoint, envs
+from bosa import checkpoint, envs, files
 from bosa.data.dataset import FIELDS, Dataset
 from bosa.errors import UserError
 from bosa.evaluate import evaluate, normalized_score
@@ -392,7 +392,7 @@ def to_build(name: str, size: int | None = None, seed: int = 0) -> int:
     if quality != "random":
         _require_manifest(variant)
     size = size or default_size(variant, quality)
-    return 0 if cache_path(name, size, seed).exists() else size
+    return 0 if files.zip_intact(cache_path(name, size, seed)) else size
 
 
 def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
@@ -406,7 +406,8 @@ def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
     if not to_build(name, size, seed):
         return path
     if log:
-        log(f"materializing {name}: {size} transitions, seed {seed}")
+        damaged = f" ({path} is damaged: rebuilding it)" if path.exists() else ""
+        log(f"materializing {name}: {size} transitions, seed {seed}{damaged}")
     with Progress(log is not None) as bar:
         bar.phase(name, size, unit="transitions")
         ds = build(name, size, seed, progress=lambda done, episodes: bar.advance(done, f"{episodes} episodes"))
