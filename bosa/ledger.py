@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 import bosa
-from bosa import checkpoint
+from bosa import checkpoint, schema
 
 LAST_K = 3  # a run's score: its final evaluation, and the mean of its last K
 
@@ -104,7 +104,7 @@ def _code_defaults(algo: str, sets: tuple) -> dict:
 def _trained_settings(cell: Path, asked: dict) -> dict:
     """The settings the cell of request `asked` trained with: its config.json's, a setting added
     to the code since at the code's default (the value a new setting keeps the earlier behavior with)."""
-    record = json.loads((cell / "config.json").read_text())
+    record = schema.run_config(cell / "config.json")
     defaults = _code_defaults(asked["algo"], tuple(asked["set"]))
     return {part: {**defaults[part], **record[part]} for part in defaults}
 
@@ -113,7 +113,7 @@ def _holds_run(cell: Path, wanted: dict, wanted_settings: dict | None) -> bool:
     path = cell / "request.json"
     if not (path.exists() and (cell / "summary.json").exists()):
         return False
-    asked = json.loads(path.read_text())
+    asked = schema.request(path)
     if wanted_settings is None:  # a dataset file not on this machine: its request alone
         return asked == wanted
     if any(asked.get(k) != wanted[k] for k in SAME_RUN):
@@ -133,7 +133,7 @@ def current(cell: Path) -> bool:
     shipped policies and its settings are still what its request resolves to. A stale cell is
     left out of reports, and the next sweep trains it again."""
     cell = Path(cell)
-    asked = json.loads((cell / "request.json").read_text())
+    asked = schema.request(cell / "request.json")
     return holds(cell, {**asked, "policies": policies(list(asked["policies"]))})
 
 

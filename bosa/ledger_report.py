@@ -21,7 +21,7 @@ seaborn, statsmodels and arch for what `bootstrap` does in a few lines of numpy.
 
 from __future__ import annotations
 
-import json
+import io
 import os
 import re
 from dataclasses import dataclass
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bosa import checkpoint, ledger, report
+from bosa import checkpoint, ledger, report, schema
 from bosa.errors import UserError
 
 THRESHOLD = 100.0  # the optimality gap's target: an expert's normalized score
@@ -59,7 +59,7 @@ def suites(root: str | Path) -> dict[Path, list[Cell]]:
     their tasks): `root` may be the ledger or one suite of it."""
     found: dict[Path, list[Cell]] = {}
     for c in filter(ledger.current, ledger.cells(root)):
-        summary, algo = json.loads((c / "summary.json").read_text()), json.loads((c / "request.json").read_text())["algo"]
+        summary, algo = schema.summary(c / "summary.json"), schema.request(c / "request.json")["algo"]
         found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
     return found
 
@@ -257,7 +257,9 @@ def _figure(path: Path, draw, xlabel: str, ylabel: str, title: str) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    buf = io.BytesIO()  # written whole or not at all
+    fig.savefig(buf, dpi=120, format="png")
+    checkpoint.atomic_write_bytes(path, buf.getvalue())
     plt.close(fig)
     return path
 

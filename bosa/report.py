@@ -16,13 +16,14 @@ Writes report.md, report.tex and report.png into the folder.
 from __future__ import annotations
 
 import csv
-import json
+import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from bosa import checkpoint, schema
 from bosa.errors import UserError
 
 _SEED = re.compile(r"(?:^|/|-)seed(\d+)$")
@@ -57,10 +58,10 @@ def collect(root: str | Path, prefix: str = "") -> list[RunResult]:
     results = []
     for cfg in sorted(root.rglob("config.json")):
         run_dir = cfg.parent
-        record = json.loads(cfg.read_text())
+        record = schema.run_config(cfg)
         rel = run_dir.relative_to(root).as_posix() if run_dir != root else run_dir.name
         group = prefix + (_SEED.sub("", rel) or root.name)
-        result = json.loads((run_dir / "result.json").read_text()) if (run_dir / "result.json").exists() else None
+        result = schema.read_json(run_dir / "result.json") if (run_dir / "result.json").exists() else None
         metrics = _rows(run_dir / "metrics.csv")
         results.append(
             RunResult(
@@ -179,7 +180,9 @@ def plot(results: dict[str, list[dict]], path: Path, title: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    buf = io.BytesIO()  # written whole or not at all, as the tables
+    fig.savefig(buf, dpi=120, format="png")
+    checkpoint.atomic_write_bytes(path, buf.getvalue())
     plt.close(fig)
 
 
@@ -200,9 +203,9 @@ def latex(rows: list[dict]) -> str:
 
 def write(*roots: str | Path, last: int = 3) -> tuple[list[dict], Path]:
     """Summarize every run under `roots`; write report.md, report.tex, report.png into the first."""
-    from bosa import checkpoint
-
     roots = [Path(r) for r in roots]
+    if last < 1:
+        raise UserError(f"--last must be at least 1, got {last}")
     if not roots:
         raise UserError("no runs folder given")
     root = roots[0]

@@ -46,12 +46,22 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bosa import ledger, runlock
+from bosa import ledger, runlock, schema
 from bosa.errors import UserError
 from bosa.report import step_label
 
-RUN_KEYS = {"algo", "target", "target_fraction", "sources", "env", "steps", "set", "seeds", "data", "tasks"}
-TASK_KEYS = {"target", "target_fraction", "sources", "env"}
+# The spec's schema: every key with its type, checked before any run is listed (`--dry-run` too)
+RUN_TYPES = {
+    "algo": str, "target": str, "target_fraction": float, "sources": list[str], "env": str, "steps": int,
+    "set": list[str], "seeds": list[int], "data": str, "tasks": list[str],
+}  # fmt: skip
+TASK_TYPES = {k: RUN_TYPES[k] for k in ("target", "target_fraction", "sources", "env")}
+GRID_TYPES = {"envs": list[str], "shifts": list[str], "qualities": list[str], "target_fraction": float}
+TOP_TYPES = {
+    "out": str, "seeds": list[int], "defaults": dict, "runs": dict[str, dict], "suite": str, "tier": str,
+    "tasks": dict[str, dict], "task_grid": dict,
+}  # fmt: skip
+RUN_KEYS, TASK_KEYS = set(RUN_TYPES), set(TASK_TYPES)
 DATA = ("mix", "target", "full-target")  # a run's rows in a task: D_mix, the target subset alone, the whole target
 BACKENDS = ("local", "ray")
 
@@ -145,9 +155,10 @@ def load(path: str | Path, tier: str | None = None, ledger_root: str | Path | No
         spec = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise UserError(f"sweep spec {path}: not valid UTF-8 TOML ({err})") from None
-    unknown = set(spec) - {"out", "seeds", "defaults", "runs", "suite", "tier", "tasks", "task_grid"}
+    unknown = set(spec) - set(TOP_TYPES)
     if unknown:
         raise UserError(f"sweep spec {path}: unknown top-level key(s) {', '.join(sorted(unknown))}")
+    check_types(spec, f"sweep spec {path}")
     suite = spec.get("suite", path.stem)
     out = Path(spec.get("out", Path("runs") / suite))
     if tier and tier != spec.get("tier", "paper"):
@@ -186,6 +197,25 @@ def load(path: str | Path, tier: str | None = None, ledger_root: str | Path | No
                 )  # fmt: skip
                 runs.append((i, t, len(runs), run))
     return out, [run for *_, run in sorted(runs, key=lambda x: x[:3])]
+
+
+def check_types(spec: dict, where: str) -> None:
+    """Every value of a spec with its type: a wrong one is one line naming the table and key."""
+    schema.typed(spec, TOP_TYPES, where)
+    for section, types in (("defaults", RUN_TYPES), ("task_grid", GRID_TYPES)):
+        _known(spec.get(section, {}), types, f"{where}, {section}")
+    for section, types in (("runs", RUN_TYPES), ("tasks", TASK_TYPES)):
+        for name, table in spec.get(section, {}).items():
+            _known(table, types, f"{where}, {section[:-1]} '{name}'")
+    grid = spec.get("task_grid")
+    missing = [k for k in ("envs", "shifts", "qualities") if grid is not None and k not in grid]
+    if missing:
+        raise UserError(f"{where}, task_grid: needs {', '.join(missing)} (lists of names)")
+
+
+def _known(table: dict, types: dict, where: str) -> None:
+    """The types of a table's known keys (unknown ones are refused where the table is read, with the allowed keys)."""
+    schema.typed({k: v for k, v in table.items() if k in types}, types, where)
 
 
 def _tasks(spec: dict, where: str) -> dict[str, dict]:
