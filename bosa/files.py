@@ -81,3 +81,18 @@ def zip_intact(path: Path) -> bool:
             return z.testzip() is None
     except (OSError, zipfile.BadZipFile, EOFError, ValueError):
         return False
+
+
+def digests(folder: Path, names) -> dict[str, str]:
+    """The sha256 of each file `names` (relative to `folder`) names."""
+    import hashlib
+
+    return {str(name): hashlib.sha256((folder / name).read_bytes()).hexdigest() for name in names}
+
+
+def matches(folder: Path, expected: dict[str, str]) -> bool:
+    """Whether every file of `expected` (relative name -> sha256) is in `folder` with that digest."""
+    try:
+        return digests(folder, expected) == expected
+    except OSError:
+        return False

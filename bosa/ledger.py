@@ -168,12 +168,13 @@ def adopt(run_ledger: str | Path, seed: int, wanted: dict) -> Path | None:
 def copy_cell(source: Path, cell: Path, wanted: dict) -> dict:
     """Record in `cell`, as asked by `wanted`, the run that `source` records; its summary names
     the original in `copy_of`, so a table can count the run once. Returns the summary."""
-    summary = json.loads((source / "summary.json").read_text())
+    summary = schema.summary(source / "summary.json")
     summary.setdefault("copy_of", source.relative_to(source.parents[4]).as_posix())  # a copy's copy names the original
     cell.mkdir(parents=True, exist_ok=True)
     for name in ("evals.csv", "config.json"):
         shutil.copyfile(source / name, cell / name)
     checkpoint.atomic_write_json(cell / "summary.json", summary)
+    schema.seal_cell(cell, wanted)
     checkpoint.atomic_write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 
@@ -226,6 +227,7 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
     record.pop("command", None)  # the command line names this machine's paths
     checkpoint.atomic_write_json(cell / "config.json", record)
     checkpoint.atomic_write_json(cell / "summary.json", summary)
+    schema.seal_cell(cell, wanted)
     checkpoint.atomic_write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 

@@ -36,6 +36,8 @@ import jax
 
 import bosa
 from bosa import checkpoint
+from bosa.files import digests
+from bosa.files import matches as files_match
 from bosa.algos.api import Phase
 from bosa.paths import data_root
 
@@ -153,7 +155,18 @@ def fetch(key: str, out: Path, name: str) -> Path | None:
     """Copy a published phase's columns and metrics into run directory `out` and return its
     checkpoint, for the engine to load and save there with the run's own metadata; None if the
     phase was never published."""
-    return copy_phase(root() / key[:32], out, name) if published(key) else None
+    entry = root() / key[:32]
+    if published(key) and not _intact(entry):
+        shutil.rmtree(entry, ignore_errors=True)  # damaged: computed again, and published again
+    return copy_phase(entry, out, name) if published(key) else None
+
+
+def _intact(entry: Path) -> bool:
+    """Whether a published phase's files match the digests its info.json recorded."""
+    try:
+        return files_match(entry, json.loads((entry / "info.json").read_text()).get("sha256", {}))
+    except (OSError, ValueError):
+        return False
 
 
 def copy_phase(src: Path, out: Path, name: str) -> Path:
@@ -177,7 +190,7 @@ def publish(key: str, out: Path, name: str) -> None:
     for rel in files:
         (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / rel, tmp / rel)
-    info = {"key": key, "phase": name, "from_run": str(out.resolve()), "files": files}
+    info = {"key": key, "phase": name, "from_run": str(out.resolve()), "files": files, "sha256": digests(tmp, files)}
     (tmp / "info.json").write_text(json.dumps(info, indent=2) + "\n")
     try:
         os.rename(tmp, entry)  # atomic; fails if another run published first

@@ -163,3 +163,40 @@ def _hint_name(hint) -> str:
     if origin is dict:
         return f"a table of {_hint_name(args[1]).removeprefix('an ').removeprefix('a ')}s"
     return "a table" if hint is dict else _name(hint)
+
+
+# --- a ledger cell's checksums: checksums.json, written before request.json marks the cell done ---
+
+CELL_FILES = ("config.json", "evals.csv", "summary.json")
+
+
+def seal_cell(cell: Path, request: dict) -> None:
+    """Write `cell`'s checksums.json: the sha256 of its files and of the request it records."""
+    from bosa import checkpoint
+
+    digests = {name: _sha256((cell / name).read_bytes()) for name in CELL_FILES}
+    request = json.loads(json.dumps(request, default=checkpoint._jsonable))  # as request.json reads back
+    checkpoint.atomic_write_json(cell / "checksums.json", {**digests, "request": _request_digest(request)})
+
+
+def check_cell(cell: Path) -> None:
+    """Refuse a cell whose files differ from its checksums.json (a cell written before checksums: as is)."""
+    path = cell / "checksums.json"
+    if not path.exists():
+        return
+    digests = read_json(path)
+    for name in CELL_FILES:
+        if digests.get(name) != _sha256((cell / name).read_bytes()):
+            raise UserError(f"{cell / name}: checksum mismatch with {path.name}: the cell was damaged or edited; train it again")
+    if digests.get("request") != _request_digest(read_json(cell / "request.json")):
+        raise UserError(f"{cell / 'request.json'}: checksum mismatch with {path.name}: the cell was damaged or edited; train it again")
+
+
+def _request_digest(request: dict) -> str:
+    return _sha256(json.dumps(request, sort_keys=True).encode())
+
+
+def _sha256(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()

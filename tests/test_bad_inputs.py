@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from bosa import checkpoint, cli, files as bosa_files, ledger, train
+from bosa import checkpoint, cli, files as bosa_files, ledger, schema, train
 from bosa.data import Dataset, save, validate
 from bosa.engine import rundir
 from hopper_controller import rollouts
@@ -157,6 +157,15 @@ def _ledger(root: Path):
     """Ledger cells whose summary.json or request.json was cut short or edited."""
     request = ledger.request("bc", str(root / "good.npz"), 1.0, [], RUN_SETS, "paper", 0, None)
     summary = {"final_score": 1.0, "last_k_mean": 1.0, "k": 3, "evaluations": 1, "steps": 20}
+    for name, damage in {
+        "edited-score": lambda cell: _replace(cell / "summary.json", '"final_score": ', '"final_score": 1'),
+        "damaged-evals": lambda cell: _replace(cell / "evals.csv", "\n", "\n9"),
+        "edited-request": lambda cell: _replace(cell / "request.json", '"seed": 0', '"seed": 1'),
+    }.items():
+        cell = root / f"ledger-{name}" / "paper" / "suite" / "task" / "bc" / "seed0"
+        ledger.write(root / "run", cell, request, commit="0" * 40)
+        schema.check_cell(cell)  # as written: intact
+        damage(cell)
     for name, files in {
         "truncated-summary": {"summary.json": '{"final_score": 1', "request.json": json.dumps(request)},
         "summary-text-score": {"summary.json": json.dumps({**summary, "final_score": "high"}), "request.json": json.dumps(request)},
@@ -168,6 +177,12 @@ def _ledger(root: Path):
         shutil.copy(root / "run" / "config.json", cell / "config.json")
         for file, text in files.items():
             (cell / file).write_text(text)
+
+
+def _replace(path: Path, old: str, new: str):
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
 
 
 SWEEPS = {  # name -> a sweep spec with one wrong value
@@ -337,7 +352,7 @@ CASES = {  # name -> (argv with {d} the inputs folder and {out} a path that must
     "report-last-0": ["report", "{d}/reports-good", "--last", "0"],
     "report-config-truncated": ["report", "{d}/reports-config-truncated"],
     "report-result-truncated": ["report", "{d}/reports-result-truncated"],
-    **{f"report-ledger-{name}": ["report", f"{{d}}/ledger-{name}"] for name in ("truncated-summary", "summary-text-score", "truncated-request", "request-no-set")},
+    **{f"report-ledger-{name}": ["report", f"{{d}}/ledger-{name}"] for name in ("truncated-summary", "summary-text-score", "truncated-request", "request-no-set", "edited-score", "damaged-evals", "edited-request")},
 }
 
 
@@ -468,6 +483,8 @@ def test_messages_name_the_file_and_the_key(files, monkeypatch, capsys):
     assert "is a folder, not a dataset file" in error("data", "info", files / "taken.npz")
     assert "summary.json: not valid JSON" in error("report", files / "ledger-truncated-summary")
     assert "'final_score' should be a number, got 'high'" in error("report", files / "ledger-summary-text-score")
+    assert "summary.json: checksum mismatch with checksums.json" in error("report", files / "ledger-edited-score")
+    assert "evals.csv: checksum mismatch with checksums.json" in error("report", files / "ledger-damaged-evals")
     assert "--last must be at least 1, got -2" in error("report", files / "reports-good", "--last", "-2")
     assert "'set' should be a list of strings, got 'chunk=10' (write set = [\"chunk=10\"])" in error("sweep", files / "sweep-set-a-string.toml", "--dry-run")
     assert "run 'a': 'target_fraction' should be a number, got 'abc'" in error("sweep", files / "sweep-fraction-text.toml", "--dry-run")
@@ -539,3 +556,26 @@ def test_a_damaged_cached_dataset_is_built_again(tmp_path, monkeypatch):
     raw[len(raw) // 2] ^= 1  # one flipped byte
     path.write_bytes(bytes(raw))
     assert collect.to_build("hopper-random", 300) == 300 and not bosa_files.zip_intact(path)
+
+
+def test_a_damaged_published_phase_is_computed_again(tmp_path, monkeypatch):
+    from bosa import reuse
+
+    monkeypatch.setenv("BOSA_REUSE_DIR", str(tmp_path / "store"))
+    run, other = tmp_path / "run", tmp_path / "other"
+    checkpoint.save(run / "checkpoints" / "behavior.ckpt", {"w": np.ones(4, np.float32)}, step=5, finished=True)
+    (run / "metrics-behavior.csv").write_text("step,loss\n5,0.5\n")
+    other.mkdir()
+    reuse.publish("k" * 64, run, "behavior")
+    assert reuse.fetch("k" * 64, other, "behavior") is not None
+    entry = reuse.root() / ("k" * 32)
+    _replace(entry / "metrics-behavior.csv", "0.5", "0.6")
+    assert reuse.fetch("k" * 64, other, "behavior") is None and not entry.exists()
+    reuse.publish("k" * 64, run, "behavior")  # published again by the run that computes it
+    assert reuse.fetch("k" * 64, other, "behavior") == entry / "checkpoints" / "behavior.ckpt"
+
+
+def test_a_read_only_mount_is_named_read_only_not_full(files, tmp_path, monkeypatch, capsys):
+    _read_only_mount(monkeypatch, tmp_path)
+    code, err = _bosa(monkeypatch, capsys, "data", "convert", files / "good.npz", tmp_path / "d.npz")
+    assert code == 2 and f"{tmp_path} is read-only" in err and "MB free" not in err
