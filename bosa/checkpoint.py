@@ -56,9 +56,10 @@ def save(path: str | os.PathLike, state, **meta) -> None:
         "state": serialization.to_state_dict(jax.device_get(state)),
         "meta": json.dumps(meta, default=_jsonable),
     }
+    payload["sha256"] = _digest(payload)
     if Path(path).suffix == ".ckpt":
         keep_previous(path)
-    atomic_write_bytes(path, seal(serialization.msgpack_serialize(payload)))
+    atomic_write_bytes(path, serialization.msgpack_serialize(payload))
 
 
 def load(path: str | os.PathLike, template):
@@ -76,42 +77,29 @@ def load_meta(path: str | os.PathLike) -> dict:
     return json.loads(_restore(path)["meta"])
 
 
-# --- checksums: a checkpoint ends in MAGIC and the sha256 of what precedes it ---------------------
-
-MAGIC = b"\nbosa-sha256:"
-TRAILER = len(MAGIC) + 64
+# --- checksums: a checkpoint holds the sha256 of its state and meta, so a damaged one is noticed ---
 
 
 class DamagedCheckpoint(UserError):
     """A checkpoint that fails its checksum, is cut short, or does not fit the run's configs."""
 
 
-def seal(body: bytes) -> bytes:
-    """`body` with its checksum appended, so that a flipped or missing byte is noticed on read."""
-    return body + MAGIC + hashlib.sha256(body).hexdigest().encode()
-
-
-def unseal(path: str | os.PathLike, hint: bool = True) -> bytes:
-    """The body of a sealed file, its checksum verified (a file written before checksums: as is).
-    With `hint`, a damaged file's error names an intact previous checkpoint."""
-    raw = Path(path).read_bytes()
-    if raw[-TRAILER:-64] != MAGIC:
-        return raw
-    body = raw[:-TRAILER]
-    if hashlib.sha256(body).hexdigest().encode() != raw[-64:]:
-        raise DamagedCheckpoint(f"{path}: checksum mismatch, the file is damaged{_recovery(path) if hint else ''}")
-    return body
+def _digest(payload: dict) -> str:
+    """sha256 of the serialized state and meta (serializing a restored checkpoint gives the same bytes)."""
+    return hashlib.sha256(serialization.msgpack_serialize({"state": payload["state"], "meta": payload["meta"]})).hexdigest()
 
 
 def _restore(path, hint: bool = True) -> dict:
-    """The checkpoint's {state, meta}."""
-    body = unseal(path, hint)
+    """The checkpoint's {state, meta}, its checksum verified (one written before checksums: as is).
+    With `hint`, a damaged file's error names an intact previous checkpoint."""
     try:
-        raw = serialization.msgpack_restore(body)
+        raw = serialization.msgpack_restore(Path(path).read_bytes())
         json.loads(raw["meta"])
         raw["state"]
     except Exception:  # msgpack raises several types on a cut-short file
-        raise DamagedCheckpoint(f"{path}: not a complete checkpoint (truncated or overwritten){_recovery(path) if hint else ''}") from None
+        raise DamagedCheckpoint(f"{path}: damaged or cut short (not a readable checkpoint){_recovery(path) if hint else ''}") from None
+    if set(raw) != {"state", "meta"} and raw.get("sha256") != _digest(raw):  # a key's name may be hit too
+        raise DamagedCheckpoint(f"{path}: damaged (its checksum does not match){_recovery(path) if hint else ''}")
     return raw
 
 

@@ -464,9 +464,9 @@ def _bosa(monkeypatch, capsys, *argv) -> tuple[int, str]:
 
 def test_messages_name_the_file_and_the_key(files, monkeypatch, capsys):
     error = lambda *argv: _bosa(monkeypatch, capsys, *argv)[1]
-    assert f"{files / 'run-flipped' / 'checkpoints' / 'main.ckpt'}: checksum mismatch" in error("eval", files / "run-flipped")
+    assert f"{files / 'run-flipped' / 'checkpoints' / 'main.ckpt'}: damaged" in error("eval", files / "run-flipped")
     assert "main.ckpt.prev (step 10) is intact: --resume goes on from it" in error("eval", files / "run-flipped")
-    assert "main.ckpt: not a complete checkpoint" in error("eval", files / "run-truncated-alone")
+    assert "main.ckpt: damaged or cut short" in error("eval", files / "run-truncated-alone")
     assert f"{files / 'run-config-no-obs-dim' / 'config.json'}: missing key 'data.obs_dim'" in error("eval", files / "run-config-no-obs-dim")
     assert "'seed' should be an integer, got 'zero'" in error("eval", files / "run-config-seed-text")
     assert "'config.hidden' should be a list of integers, got '8,8'" in error("eval", files / "run-config-hidden-text")
@@ -497,7 +497,7 @@ def test_a_flipped_checkpoint_byte_resumes_from_the_previous_checkpoint(files, t
     code, err = _bosa(monkeypatch, capsys, "train", "--out", tmp_path / "run", "--resume", "--no-progress")
     assert code in (0, None), err
     assert f"note: {tmp_path / 'run' / 'checkpoints' / 'main.ckpt'}: damaged; resuming from the previous checkpoint (step 10)" in err
-    state = lambda run: serialization.msgpack_restore(checkpoint.unseal(run / "checkpoints" / "main.ckpt"))["state"]
+    state = lambda run: serialization.msgpack_restore((run / "checkpoints" / "main.ckpt").read_bytes())["state"]
     same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
     assert same(state(tmp_path / "run"), state(files / "run"))  # the same final state as before the damage
     assert checkpoint.intact(tmp_path / "run" / "checkpoints" / "main.ckpt")
@@ -507,10 +507,11 @@ def test_checkpoints_carry_a_checksum_and_older_ones_still_load(tmp_path):
     state = {"w": np.arange(6, dtype=np.float32)}
     checkpoint.save(tmp_path / "a.ckpt", state, step=3)
     raw = (tmp_path / "a.ckpt").read_bytes()
-    assert raw[-checkpoint.TRAILER : -64] == checkpoint.MAGIC
-    (tmp_path / "old.ckpt").write_bytes(raw[: -checkpoint.TRAILER])  # as bosa wrote them before checksums
+    old = serialization.msgpack_restore(raw)
+    del old["sha256"]
+    (tmp_path / "old.ckpt").write_bytes(serialization.msgpack_serialize(old))  # as bosa wrote them before checksums
     assert checkpoint.load(tmp_path / "old.ckpt", state)[1] == {"step": 3}
-    for i in range(0, len(raw) - checkpoint.TRAILER, 7):  # any flipped byte of the body
+    for i in range(len(raw)):  # any flipped byte
         damaged = bytearray(raw)
         damaged[i] ^= 1
         (tmp_path / "b.ckpt").write_bytes(bytes(damaged))

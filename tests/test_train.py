@@ -195,7 +195,7 @@ def test_existing_run_dir_needs_resume_and_the_same_config(tmp_path, data_file):
 def test_a_task_without_per_task_settings_says_so(tmp_path, capsys):
     data = rollouts(200)
     save(data.replace(metadata={"env": "hopper"}), tmp_path / "no-quality.npz")
-    sets = ["hidden=8", "vae_hidden=8", "vae_steps=0", "steps=1", "eval_every=1000", "eval_episodes=1"]
+    sets = ["hidden=8", "vae_hidden=8", "vae_steps=0", "batch_size=32", "steps=1", "eval_every=1000", "eval_episodes=1"]
     train.run("spot", str(tmp_path / "no-quality.npz"), out=tmp_path / "run", sets=sets, progress=False)
     assert "note: spot has no per-task settings for hopper/unknown quality" in capsys.readouterr().err
 
