@@ -104,7 +104,7 @@ def _code_defaults(algo: str, sets: tuple) -> dict:
 def _trained_settings(cell: Path, asked: dict) -> dict:
     """The settings the cell of request `asked` trained with: its config.json's, a setting added
     to the code since at the code's default (the value a new setting keeps the earlier behavior with)."""
-    record = schema.run_config(cell / "config.json")
+    record = schema.read_json(cell / "config.json")
     defaults = _code_defaults(asked["algo"], tuple(asked["set"]))
     return {part: {**defaults[part], **record[part]} for part in defaults}
 
@@ -168,7 +168,7 @@ def adopt(run_ledger: str | Path, seed: int, wanted: dict) -> Path | None:
 def copy_cell(source: Path, cell: Path, wanted: dict) -> dict:
     """Record in `cell`, as asked by `wanted`, the run that `source` records; its summary names
     the original in `copy_of`, so a table can count the run once. Returns the summary."""
-    summary = schema.summary(source / "summary.json")
+    summary = schema.read_json(source / "summary.json")
     summary.setdefault("copy_of", source.relative_to(source.parents[4]).as_posix())  # a copy's copy names the original
     cell.mkdir(parents=True, exist_ok=True)
     for name in ("evals.csv", "config.json"):

@@ -37,7 +37,6 @@ every node sees and bosa must be installed on every node.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -110,7 +109,7 @@ class Run:
                 return "copy"
             return "partial" if (self.out / "config.json").exists() else "new"
         result = self.out / "result.json"
-        if result.exists() and (self.steps is None or json.loads(result.read_text())["steps"] == self.steps):
+        if result.exists() and (self.steps is None or schema.read_json(result).get("steps") == self.steps):
             return "done"
         return "partial" if (self.out / "config.json").exists() else "new"
 

@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 from scipy import stats
 
-from bosa import ledger, ledger_report, sweep, train
+from bosa import ledger, ledger_report, schema, sweep, train
 from bosa.data import save
 from bosa.errors import UserError
 from hopper_controller import rollouts
@@ -59,7 +59,8 @@ def test_a_cell_holds_the_request_configs_evals_and_summary(results, data_file):
     cells = ledger.cells(results)
     assert len(cells) == 8
     for cell in cells:
-        assert sorted(p.name for p in cell.iterdir()) == ["config.json", "evals.csv", "request.json", "summary.json"]
+        assert sorted(p.name for p in cell.iterdir()) == ["checksums.json", "config.json", "evals.csv", "request.json", "summary.json"]
+        schema.check_cell(cell)
         task, run, seed = cell.parents[1].name, cell.parent.name, int(cell.name.removeprefix("seed"))
         wanted = ledger.request(RUNS[run], str(data_file), TASKS[task], [], SETS, "paper", seed, None)
         assert json.loads((cell / "request.json").read_text()) == wanted
@@ -193,6 +194,7 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change_and_beside_
     for run in ("lam0.5", "lam0.5-cons-0.01"):
         for request in (suite / "hopper-50pct" / run).glob("seed*/request.json"):  # the fixture's bosa runs are BC
             request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
+            schema.seal_cell(request.parent, json.loads(request.read_text()))  # an edit the cell's checksums take in
     rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [r["difference"] for r in rows] == [
         "BOSA − SPOT mix",
@@ -216,6 +218,7 @@ def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, t
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
     summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": [*cell["machine"]["isa"], "amx"]}}))  # another CPU
+    schema.seal_cell(summary.parent, json.loads((summary.parent / "request.json").read_text()))
     rows = [r for r in ledger_report.paired_differences(ledger_report.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
     assert rows[1]["mean [95% CI]"] == "data built on another machine"

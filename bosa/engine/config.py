@@ -35,7 +35,7 @@ class TrainConfig:
 
 
 # The obvious ranges of settings, by field name (or by ending, those starting with "_"): every
-# algorithm's Config names its counts, sizes, rates and fractions alike. Every match applies. A
+# algorithm's Config names its counts, sizes, rates and fractions alike. The first match rules. A
 # pre-training stage's steps may be 0 (the stage is skipped); a learning rate may be 0 (lam_lr=0
 # fixes BOSA's λ).
 RANGES = (
@@ -53,8 +53,8 @@ RANGES = (
          "awr_beta", "delta_clip", "classifier_noise", "_weight"),
         "at least 0", lambda v: v >= 0,
     ),  # fmt: skip
-    (("batch_size", "_batch_size", "rollout_batch"), "at most 10^7", lambda v: v <= 10**7),
 )
+BATCHES, MAX_BATCH = ("batch_size", "_batch_size", "rollout_batch"), 10**7  # rows per update: beyond any memory
 ROWS = ("all", "target", "source")
 SEEDS = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits: a larger seed would repeat a smaller one's run
 
@@ -84,11 +84,18 @@ def validate(config) -> None:
         for v in value if isinstance(value, tuple) else (value,):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 continue
-            for rule in (r for r in RANGES if any(field.name == n or n[0] == "_" and field.name.endswith(n) for n in r[0])):
-                if not rule[2](v):
-                    raise UserError(f"{field.name} must be {rule[1]}, got {v}")
+            rule = next((r for r in RANGES if _named(field.name, r[0])), None)
+            if rule is not None and not rule[2](v):
+                raise UserError(f"{field.name} must be {rule[1]}, got {v}")
+            if _named(field.name, BATCHES) and v > MAX_BATCH:
+                raise UserError(f"{field.name} must be at most {MAX_BATCH:,}, got {v:,}")
             if math.isnan(v):
                 raise UserError(f"{field.name} must be a number, got {v}")
+
+
+def _named(name: str, names) -> bool:
+    """Whether field `name` is one of `names` (or ends in one of those starting with "_")."""
+    return any(name == n or n[0] == "_" and name.endswith(n) for n in names)
 
 
 def check_seed(seed: int) -> None:
