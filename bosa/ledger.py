@@ -8,6 +8,7 @@ A cell of the ledger is one run at one seed::
         evals.csv      its target-env evaluations
         summary.json   final score, mean of the last K evaluations, the last logged training
                        metrics (Q, losses), wall time, tier, commit, data sha256, machine
+        checksums.json the sha256 of the files above and of the request: a damaged or edited cell is refused
 
 Checkpoints never enter it. Two cells hold the same run when they agree on the algorithm, the
 data (names or files, fraction, sources, each zoo name's shipped policies), the seed and every

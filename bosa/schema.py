@@ -93,6 +93,7 @@ def run_config(path: str | Path) -> dict:
     """A run's config.json (its record), checked: its sections, the data keys bosa reads."""
     doc = check(read_json(path), RUN_CONFIG, str(path), unknown=True)
     check(doc["data"], RUN_DATA, str(path), "data.")
+    check(doc["train"], {"steps": (int, True)}, str(path), "train.")
     sources = doc["data"].get("sources", [])
     if not all(isinstance(s, str) for s in sources):
         raise UserError(f"{path}: 'data.sources' should be a list of strings, got {sources!r}")

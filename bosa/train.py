@@ -54,6 +54,9 @@ def run(
     if resume and algo is None and target is None and stored and stored.exists():
         base = rundir.read_record(stored)
         d = base["data"]
+        missing = [k for k in ("target", "target_fraction", "sources") if k not in d]
+        if missing:  # a run the engine was handed data for, not `bosa train`
+            raise UserError(f"{stored}: missing key 'data.{missing[0]}'; give the run's whole command (--algo, --target, ...)")
         algo, target, target_fraction, sources, seed, env = base["algo"], d["target"], d["target_fraction"], d["sources"], base["seed"], base["env"]
     if algo is None or target is None:
         raise UserError("--algo and --target are required (or --out DIR --resume to continue a run)")

@@ -146,6 +146,7 @@ def _runs(root: Path):
     variant("run-config-unknown-field", config(lambda r: r["config"].update(alhpa=3)))
     variant("run-config-steps-negative", config(lambda r: r["train"].update(steps=-5)))
     variant("run-config-shape", config(lambda r: r["config"].update(hidden=[8, 16])))
+    variant("run-config-no-target", config(lambda r: r["data"].pop("target")))
     for name in ("good", "config-truncated", "result-truncated"):
         (root / f"reports-{name}").mkdir()
         shutil.copytree(root / ("run-config-truncated" if name == "config-truncated" else "run"), root / f"reports-{name}" / "seed0")
@@ -347,6 +348,7 @@ CASES = {  # name -> (argv with {d} the inputs folder and {out} a path that must
                            "config-steps-negative")},
     "eval-config-shape": ["eval", "{d}/run-config-shape"],
     "resume-config-shape": ["train", "--out", "{d}/run-config-shape", "--resume", "--steps", "40"],
+    "resume-config-no-target": ["train", "--out", "{d}/run-config-no-target", "--resume"],
     # reports
     "report-last-negative": ["report", "{d}/reports-good", "--last", "-2"],
     "report-last-0": ["report", "{d}/reports-good", "--last", "0"],

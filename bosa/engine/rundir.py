@@ -5,7 +5,8 @@
     metrics-NAME.csv         pre-training phase NAME
     evals.csv                target-env evaluations with the D4RL normalized score
     columns-NAME.npz         per-transition columns a phase added (columns.json: their means)
-    checkpoints/NAME.ckpt    latest state of each phase (atomic msgpack, no pickle)
+    checkpoints/NAME.ckpt    latest state of each phase (atomic msgpack, no pickle, with its sha256)
+    checkpoints/NAME.ckpt.prev  the one before it: --resume goes on from it if the latest is damaged
     tb/NAME/                 TensorBoard events of phase NAME (eval/* under main)
     result.json              written when the run finishes: steps, wall time, last evaluation
 """
