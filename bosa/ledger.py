@@ -38,6 +38,7 @@ from pathlib import Path
 
 import bosa
 from bosa import checkpoint, schema
+from bosa.errors import UserError
 
 LAST_K = 3  # a run's score: its final evaluation, and the mean of its last K
 
@@ -114,12 +115,16 @@ def _holds_run(cell: Path, wanted: dict, wanted_settings: dict | None) -> bool:
     path = cell / "request.json"
     if not (path.exists() and (cell / "summary.json").exists()):
         return False
-    asked = schema.request(path)
-    if wanted_settings is None:  # a dataset file not on this machine: its request alone
-        return asked == wanted
-    if any(asked.get(k) != wanted[k] for k in SAME_RUN):
+    try:  # a damaged cell holds no run: it is trained again
+        schema.check_cell(cell)
+        asked = schema.request(path)
+        if wanted_settings is None:  # a dataset file not on this machine: its request alone
+            return asked == wanted
+        if any(asked.get(k) != wanted[k] for k in SAME_RUN):
+            return False
+        trained = _trained_settings(cell, asked)
+    except UserError:
         return False
-    trained = _trained_settings(cell, asked)
     return all(trained[part].get(k) == v for part, values in wanted_settings.items() for k, v in values.items())  # a setting removed since does not count
 
 

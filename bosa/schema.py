@@ -181,7 +181,10 @@ def seal_cell(cell: Path, request: dict) -> None:
 
 
 def check_cell(cell: Path) -> None:
-    """Refuse a cell whose files differ from its checksums.json (a cell written before checksums: as is)."""
+    """Refuse a cell whose request.json or summary.json breaks its schema, or whose files differ
+    from its checksums.json (a cell written before checksums: its schemas only)."""
+    request(cell / "request.json")
+    summary(cell / "summary.json")
     path = cell / "checksums.json"
     if not path.exists():
         return
