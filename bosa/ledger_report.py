@@ -59,7 +59,7 @@ def suites(root: str | Path) -> dict[Path, list[Cell]]:
     their tasks): `root` may be the ledger or one suite of it."""
     found: dict[Path, list[Cell]] = {}
     for c in ledger.cells(root):  # a damaged cell is refused here, not left out as stale
-        schema.check_cell(c)
+        schema.read_cell(c)
     for c in filter(ledger.current, ledger.cells(root)):
         summary, algo = schema.summary(c / "summary.json"), schema.request(c / "request.json")["algo"]
         found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))

@@ -180,11 +180,15 @@ def seal_cell(cell: Path, request: dict) -> None:
     checkpoint.atomic_write_json(cell / "checksums.json", {**digests, "request": _request_digest(request)})
 
 
+def read_cell(cell: Path) -> tuple[dict, dict]:
+    """(request, summary) of a ledger cell, each through its schema and both checksummed."""
+    asked, scores = request(cell / "request.json"), summary(cell / "summary.json")
+    check_cell(cell)
+    return asked, scores
+
+
 def check_cell(cell: Path) -> None:
-    """Refuse a cell whose request.json or summary.json breaks its schema, or whose files differ
-    from its checksums.json (a cell written before checksums: its schemas only)."""
-    request(cell / "request.json")
-    summary(cell / "summary.json")
+    """Refuse a cell whose files differ from its checksums.json (a cell written before checksums: as is)."""
     path = cell / "checksums.json"
     if not path.exists():
         return

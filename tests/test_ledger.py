@@ -174,6 +174,7 @@ def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     shutil.copytree(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0", stale)
     request = json.loads((stale / "request.json").read_text())
     (stale / "request.json").write_text(json.dumps({**request, "policies": {"hopper-medium": "0000000000"}}))
+    schema.seal_cell(stale, json.loads((stale / "request.json").read_text()))  # as a cell of the earlier export was sealed
     assert ledger.current(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0") and not ledger.current(stale)
     assert ledger_report.stale(root) == [stale]
     assert {c.run for cells in ledger_report.suites(root).values() for c in cells} == set(RUNS)
