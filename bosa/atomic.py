@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 from contextlib import contextmanager
 from pathlib import Path
 
 import jax
 import numpy as np
+
+from bosa import files
 
 
 @contextmanager
@@ -18,13 +19,17 @@ def replacing(path: str | os.PathLike):
     over `path`, otherwise removed (a half-written temp file would keep a full disk full)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    tmp = path.parent / files.staging_name(path.name)  # its writer's pid: a killed writer's is swept later
     try:
         open(tmp, "xb").close()  # created like any file (umask applies, unlike mkstemp's 0600)
         yield tmp
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        if err.filename is None:  # e.g. a full disk: name the file, not just "[Errno 28]"
+            raise OSError(err.errno, err.strerror, str(path)) from None
+        raise
     finally:
         tmp.unlink(missing_ok=True)
     dir_fd = os.open(path.parent, os.O_RDONLY)

@@ -10,8 +10,10 @@ from pathlib import Path
 import bosa
 
 FLOORS = [
-    {"errors", "paths", "atomic"},
-    {"checkpoint", "runlock", "nets", "a1", "progress", "plotting"},
+    {"errors", "paths"},
+    {"files"},  # why a path is not a file, staging names that carry their writer's pid
+    {"atomic"},
+    {"checkpoint", "runlock", "nets", "a1", "progress", "plotting", "schema"},
     {"rates"},
     {"envs"},  # base envs (a1 among them) and dynamics shifts
     {"evaluate"},

@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 import scipy.stats
 
-from bosa import sweep, train
+from bosa import schema, sweep, train
 from bosa.data import save
 from bosa.errors import UserError
 from bosa.results import ledger, readme, reports, stats, suites, tables
@@ -60,7 +60,8 @@ def test_a_cell_holds_the_request_configs_evals_and_summary(results, data_file):
     cells = ledger.cells(results)
     assert len(cells) == 8
     for cell in cells:
-        assert sorted(p.name for p in cell.iterdir()) == ["config.json", "evals.csv", "request.json", "summary.json"]
+        assert sorted(p.name for p in cell.iterdir()) == ["checksums.json", "config.json", "evals.csv", "request.json", "summary.json"]
+        schema.check_cell(cell)
         task, run, seed = cell.parents[1].name, cell.parent.name, int(cell.name.removeprefix("seed"))
         wanted = ledger.request(RUNS[run], str(data_file), TASKS[task], [], SETS, "paper", seed, None)
         assert json.loads((cell / "request.json").read_text()) == wanted
@@ -174,6 +175,7 @@ def test_reports_leave_stale_cells_out_and_name_them(results, tmp_path):
     shutil.copytree(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0", stale)
     request = json.loads((stale / "request.json").read_text())
     (stale / "request.json").write_text(json.dumps({**request, "policies": {"hopper-medium": "0000000000"}}))
+    schema.seal_cell(stale, json.loads((stale / "request.json").read_text()))  # as a cell of the earlier export was sealed
     assert ledger.current(root / "paper" / "sensitivity" / "hopper-50pct" / "spot-mix" / "seed0") and not ledger.current(stale)
     assert suites.stale(root) == [stale]
     assert {c.run for cells in suites.suites(root).values() for c in cells} == set(RUNS)
@@ -194,6 +196,7 @@ def test_a_bosa_variant_is_also_set_beside_spot_with_the_same_change_and_beside_
     for run in ("lam0.5", "lam0.5-cons-0.01"):
         for request in (suite / "hopper-50pct" / run).glob("seed*/request.json"):  # the fixture's bosa runs are BC
             request.write_text(json.dumps({**json.loads(request.read_text()), "algo": "bosa"}))
+            schema.seal_cell(request.parent, json.loads(request.read_text()))  # an edit the cell's checksums take in
     rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [r["difference"] for r in rows] == [
         "BOSA − SPOT mix",
@@ -217,6 +220,7 @@ def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, t
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
     summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": [*cell["machine"]["isa"], "amx"]}}))  # another CPU
+    schema.seal_cell(summary.parent, json.loads((summary.parent / "request.json").read_text()))
     rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
     assert rows[1]["mean [95% CI]"] == "data built on another machine"

@@ -32,7 +32,8 @@ from bosa.algos.api import Phase
 COMPUTE, ALGORITHM, DRIVER = "compute", "algorithm", "driver"
 _ALGORITHMS = ("bc", "bcq", "bosa", "cql", "dara", "dynamics", "finetune", "iql", "mabe", "model_based", "mopo", "sac_core", "spot", "td3bc", "transition_filter")  # fmt: skip
 _DRIVERS = (
-    "a1", "bench", "cli", "demo", "errors", "evaluate", "filter_audit", "plotting", "progress", "rates", "render", "runlock", "sweep", "train",
+    "a1", "bench", "cli", "demo", "errors", "evaluate", "files", "filter_audit", "plotting", "progress", "rates", "render", "runlock", "schema",
+    "sweep", "train",
     "data", "data.augment", "data.formats", "data.oracle", "data.validate", "engine.plan",
     "results", "results.figures", "results.ledger", "results.readme", "results.reports", "results.runs", "results.stats", "results.suites", "results.tables",
     "zoo", "zoo.collect", "zoo.provenance", "zoo.reference", "zoo.sac", "zoo.vecenv",

@@ -8,6 +8,7 @@ A cell of the ledger is one run at one seed::
         evals.csv      its target-env evaluations
         summary.json   final score, mean of the last K evaluations, the last logged training
                        metrics (Q, losses), wall time, tier, commit, data sha256, machine
+        checksums.json the sha256 of the files above and of the request: a damaged or edited cell is refused
 
 Checkpoints never enter it. Two cells hold the same run when they agree on the algorithm, the
 data (names or files, fraction, sources, each zoo name's shipped policies), the seed and every
@@ -36,7 +37,8 @@ import time
 from pathlib import Path
 
 import bosa
-from bosa import atomic
+from bosa import atomic, schema
+from bosa.errors import UserError
 
 LAST_K = 3  # a run's score: its final evaluation, and the mean of its last K
 
@@ -104,7 +106,7 @@ def _code_defaults(algo: str, sets: tuple) -> dict:
 def _trained_settings(cell: Path, asked: dict) -> dict:
     """The settings the cell of request `asked` trained with: its config.json's, a setting added
     to the code since at the code's default (the value a new setting keeps the earlier behavior with)."""
-    record = json.loads((cell / "config.json").read_text())
+    record = schema.read_json(cell / "config.json")
     defaults = _code_defaults(asked["algo"], tuple(asked["set"]))
     return {part: {**defaults[part], **record[part]} for part in defaults}
 
@@ -113,12 +115,16 @@ def _holds_run(cell: Path, wanted: dict, wanted_settings: dict | None) -> bool:
     path = cell / "request.json"
     if not (path.exists() and (cell / "summary.json").exists()):
         return False
-    asked = json.loads(path.read_text())
-    if wanted_settings is None:  # a dataset file not on this machine: its request alone
-        return asked == wanted
-    if any(asked.get(k) != wanted[k] for k in SAME_RUN):
+    try:  # a damaged cell holds no run: it is trained again
+        schema.check_cell(cell)
+        asked = schema.request(path)
+        if wanted_settings is None:  # a dataset file not on this machine: its request alone
+            return asked == wanted
+        if any(asked.get(k) != wanted[k] for k in SAME_RUN):
+            return False
+        trained = _trained_settings(cell, asked)
+    except UserError:
         return False
-    trained = _trained_settings(cell, asked)
     return all(trained[part].get(k) == v for part, values in wanted_settings.items() for k, v in values.items())  # a setting removed since does not count
 
 
@@ -133,7 +139,7 @@ def current(cell: Path) -> bool:
     shipped policies and its settings are still what its request resolves to. A stale cell is
     left out of reports, and the next sweep trains it again."""
     cell = Path(cell)
-    asked = json.loads((cell / "request.json").read_text())
+    asked = schema.request(cell / "request.json")
     return holds(cell, {**asked, "policies": policies(list(asked["policies"]))})
 
 
@@ -168,12 +174,13 @@ def adopt(run_ledger: str | Path, seed: int, wanted: dict) -> Path | None:
 def copy_cell(source: Path, cell: Path, wanted: dict) -> dict:
     """Record in `cell`, as asked by `wanted`, the run that `source` records; its summary names
     the original in `copy_of`, so a table can count the run once. Returns the summary."""
-    summary = json.loads((source / "summary.json").read_text())
+    summary = schema.read_json(source / "summary.json")
     summary.setdefault("copy_of", source.relative_to(source.parents[4]).as_posix())  # a copy's copy names the original
     cell.mkdir(parents=True, exist_ok=True)
     for name in ("evals.csv", "config.json"):
         shutil.copyfile(source / name, cell / name)
     atomic.write_json(cell / "summary.json", summary)
+    schema.seal_cell(cell, wanted)
     atomic.write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 
@@ -230,6 +237,7 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
     record.pop("command", None)  # the command line names this machine's paths
     atomic.write_json(cell / "config.json", record)
     atomic.write_json(cell / "summary.json", summary)
+    schema.seal_cell(cell, wanted)
     atomic.write_json(cell / "request.json", wanted)  # last: a cell without it is not done
     return summary
 

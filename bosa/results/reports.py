@@ -20,6 +20,8 @@ from bosa.results.suites import Cell, stale, stale_note, suites
 def write_runs(*roots: str | Path, last: int = 3) -> tuple[list[dict], Path]:
     """Summarize every run under `roots`; write report.md, report.tex, report.png into the first."""
     roots = [Path(r) for r in roots]
+    if last < 1:
+        raise UserError(f"--last must be at least 1, got {last}")
     if not roots:
         raise UserError("no runs folder given")
     root = roots[0]

@@ -14,13 +14,13 @@ on (their sha256), so a reader sees which groups and seeds share one build of a 
 from __future__ import annotations
 
 import csv
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from bosa import schema
 from bosa.errors import UserError
 from bosa.results.stats import mean_curve
 from bosa.results.tables import mean_std, step_label
@@ -57,10 +57,10 @@ def collect(root: str | Path, prefix: str = "") -> list[RunResult]:
     results = []
     for cfg in sorted(root.rglob("config.json")):
         run_dir = cfg.parent
-        record = json.loads(cfg.read_text())
+        record = schema.run_config(cfg)
         rel = run_dir.relative_to(root).as_posix() if run_dir != root else run_dir.name
         group = prefix + (_SEED.sub("", rel) or root.name)
-        result = json.loads((run_dir / "result.json").read_text()) if (run_dir / "result.json").exists() else None
+        result = schema.read_json(run_dir / "result.json") if (run_dir / "result.json").exists() else None
         metrics = read_rows(run_dir / "metrics.csv")
         results.append(
             RunResult(

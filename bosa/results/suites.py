@@ -6,7 +6,6 @@ columns are its runs, the paper's first in the paper's order where it has one (`
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from dataclasses import dataclass
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bosa import schema
 from bosa.results import ledger
 
 LAYOUT = {  # the paper's columns: run name -> label, in its order
@@ -38,8 +38,10 @@ def suites(root: str | Path) -> dict[Path, list[Cell]]:
     """The current cells (`bosa.results.ledger.current`) below `root` by suite folder (the folder
     above their tasks): `root` may be the ledger or one suite of it."""
     found: dict[Path, list[Cell]] = {}
+    for c in ledger.cells(root):  # a damaged cell is refused here, not left out as stale
+        schema.read_cell(c)
     for c in filter(ledger.current, ledger.cells(root)):
-        summary, algo = json.loads((c / "summary.json").read_text()), json.loads((c / "request.json").read_text())["algo"]
+        summary, algo = schema.summary(c / "summary.json"), schema.request(c / "request.json")["algo"]
         found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
     return found
 

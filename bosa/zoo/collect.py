@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import bosa
-from bosa import atomic, checkpoint, envs
+from bosa import atomic, checkpoint, envs, files
 from bosa.algos.bosa import Config as BOSA  # its filter's tolerance on a dataset's card
 from bosa.data import oracle
 from bosa.data.dataset import FIELDS, Dataset
@@ -427,7 +427,7 @@ def to_build(name: str, size: int | None = None, seed: int = 0) -> int:
     if quality != "random":
         _require_manifest(behavior_of(name))
     size = size or size_of(name)
-    return 0 if cache_path(name, size, seed).exists() else size
+    return 0 if files.zip_intact(cache_path(name, size, seed)) else size
 
 
 def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
@@ -441,7 +441,8 @@ def make(name: str, size: int | None = None, seed: int = 0, log=None) -> Path:
     if not to_build(name, size, seed):
         return path
     if log:
-        log(f"materializing {name}: {size} transitions, seed {seed}")
+        damaged = f" ({path} is damaged: rebuilding it)" if path.exists() else ""
+        log(f"materializing {name}: {size} transitions, seed {seed}{damaged}")
     with Progress(log is not None) as bar:
         bar.phase(name, size, unit="transitions")
         ds = build(name, size, seed, progress=lambda done, episodes: bar.advance(done, f"{episodes} episodes"))
