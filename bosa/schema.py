@@ -46,6 +46,8 @@ SUMMARY = {
     "evaluations": (int, False),
     "steps": (int, False),
     "wall_s": (NUMBER, False),
+    "data_sha256": (str, False),
+    "target_sha256": (str, False),
 }
 
 REQUEST = {

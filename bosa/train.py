@@ -116,7 +116,8 @@ def run(
     if filter_audit.write_for_run(out, mixed, env, seed, _outside(tgt, target_fraction)) is not None:
         print(f"filter audit: {out / 'filter.json'}, {out / 'filter.png'}", file=sys.stderr)
     if ledger is not None:
-        summary = bosa_ledger.write(out, bosa_ledger.cell_dir(ledger, seed), wanted, commit)
+        target_rows = data.fingerprint(mixed.take(mixed.domain == data.TARGET))  # pairs it with a run on the target alone
+        summary = bosa_ledger.write(out, bosa_ledger.cell_dir(ledger, seed), wanted, commit, target_rows)
         print(f"ledger: {bosa_ledger.cell_dir(ledger, seed)} (final score {summary['final_score']:.1f})", file=sys.stderr)
     return out
 

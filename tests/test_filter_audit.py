@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bosa import filter_audit, train
+from bosa.results import suites, tables
 from bosa.data import SOURCE, fingerprint, oracle
 from bosa.zoo import collect, load_mix
 
@@ -28,6 +29,7 @@ def run(tmp_path_factory):
         yield out, mixed, json.loads((out / "filter.json").read_text())
 
 
+@pytest.mark.slow
 def test_the_audit_is_written_with_every_figure(run):
     out, mixed, audit = run
     assert (out / "filter.png").stat().st_size > 10_000
@@ -40,6 +42,7 @@ def test_the_audit_is_written_with_every_figure(run):
     assert all(a["to"] == b["from"] for a, b in zip(bins, bins[1:]))
 
 
+@pytest.mark.slow
 def test_its_rates_and_detection_are_those_of_the_stored_column(run):
     out, mixed, audit = run
     with np.load(out / "columns-transition.npz") as f:
@@ -71,3 +74,12 @@ def test_nearest_distance_is_brute_force():
     q, p = rng.normal(size=(300, 5)), rng.normal(size=(700, 5))
     brute = np.sqrt(((q[:, None] - p[None]) ** 2).sum(-1)).min(1)
     np.testing.assert_allclose(filter_audit.nearest_distance(q, p, block=64), brute, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_the_report_shows_each_audit_over_seeds(run):
+    out, _, audit = run
+    cell = lambda seed: suites.Cell("hopper", "bosa", seed, {"filter": audit}, out, "bosa", ("hopper-mass-medium",))
+    (row,) = tables.filter_audits([cell(0), cell(1)])
+    assert row["n"] == "2" and row["pass: fitted / held-out / outside / source, %"].endswith(f"{100 * audit['pass']['source']:.1f}")
+    assert tables.filter_audits([suites.Cell("hopper", "spot-mix", 0, {}, out, "spot", ("s",))]) == []

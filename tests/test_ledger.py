@@ -214,16 +214,33 @@ def test_runs_sort_by_the_numbers_in_their_names():
         "filter-threshold-0p01", "filter-threshold-0p08", "filter-threshold-0p1", "hopper-5pct", "hopper-10pct"]
 
 
-def test_seeds_whose_data_were_built_on_other_machines_are_not_paired(results, tmp_path):
+def test_seeds_trained_on_other_rows_are_not_paired(results, tmp_path):
     suite = tmp_path / "results" / "paper" / "table1"
     shutil.copytree(results / "paper" / "sensitivity", suite)
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
-    summary.write_text(json.dumps({**cell, "machine": {**cell["machine"], "isa": [*cell["machine"]["isa"], "amx"]}}))  # another CPU
+    summary.write_text(json.dumps({**cell, "data_sha256": "0" * 64}))  # D_mix built elsewhere: other rows
     schema.seal_cell(summary.parent, json.loads((summary.parent / "request.json").read_text()))
     rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
-    assert rows[1]["mean [95% CI]"] == "data built on another machine"
+    assert rows[0]["mean [95% CI]"].endswith("(n = 1, no interval)") and rows[1]["mean [95% CI]"] == "trained on other rows"
+
+
+def test_a_run_on_the_target_alone_pairs_by_the_target_rows():
+    def cell(run, sources, **summary):
+        return suites.Cell("t", run, 0, {"machine": {"isa": ["avx2"]}, **summary}, Path("."), "spot", tuple(sources))
+
+    target_only = cell("spot-target", [], data_sha256="a")
+    assert suites.pairing(cell("bosa", ["s"], data_sha256="m", target_sha256="a"), target_only) == "data"
+    assert suites.pairing(cell("bosa", ["s"], data_sha256="m", target_sha256="b"), target_only) is None
+    assert suites.pairing(cell("bosa", ["s"], data_sha256="m"), target_only) == "machine"  # a cell from before target_sha256
+    assert suites.pairing(cell("bosa", ["s"], data_sha256="m"), cell("spot-mix", ["s"], data_sha256="n")) is None
+
+
+def test_the_t_interval_of_paired_differences():
+    mean, lo, hi = stats.t_interval(np.array([1.0, 2.0, 3.0]))
+    assert mean == 2.0 and hi - mean == pytest.approx(scipy.stats.t.ppf(0.975, 2) / np.sqrt(3))
+    assert stats.t_interval(np.array([4.0])) is None
 
 
 def test_report_tables_are_the_seeds_mean_std_and_count(results, tmp_path):

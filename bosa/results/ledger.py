@@ -211,9 +211,10 @@ def last_metrics(run_dir: Path) -> dict:
     return {k: v if math.isfinite(v) else None for k, v in values.items()}
 
 
-def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) -> dict:
+def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None, target_sha256: str | None = None) -> dict:
     """Record the finished run in `run_dir` as ledger cell `cell`; returns its summary. `commit`
-    is the code the run trained with (`code_commit()` when it started; default: now)."""
+    is the code the run trained with (`code_commit()` when it started; default: now);
+    `target_sha256` the sha256 of its target rows, which pairs it with a run on the target alone."""
     from bosa.zoo import provenance
 
     run_dir = Path(run_dir)
@@ -228,6 +229,8 @@ def write(run_dir: Path, cell: Path, wanted: dict, commit: str | None = None) ->
         "tier": record["train"].get("tier", "paper"), "commit": commit or code_commit(), "data_sha256": record["data"]["sha256"],
         "machine": provenance.machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
+    if target_sha256 is not None:
+        summary["target_sha256"] = target_sha256
     if (run_dir / "filter.json").exists():  # BOSA's filter audit (`bosa.filter_audit`)
         summary["filter"] = json.loads((run_dir / "filter.json").read_text())
     cell.mkdir(parents=True, exist_ok=True)

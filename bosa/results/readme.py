@@ -8,7 +8,7 @@ from pathlib import Path
 
 from bosa import atomic
 from bosa.errors import UserError
-from bosa.results.suites import Cell, columns, named, stale, stale_note, values
+from bosa.results.suites import Cell, columns, named, pairing, stale, stale_note, values
 from bosa.results.tables import caption, markdown, mean_std_n, table
 
 DEVELOPMENT = ("hopper-mass-medium", "walker2d-joint-medium")  # the block's first table
@@ -45,11 +45,25 @@ def render(root: str | Path, base: str | Path = ".") -> str:
     for name, (folder, cells) in found.items():
         if folder.name == "table1":
             parts.append(f"{caption(cells, f'Table 1 ({name}): final score')}\n\n{markdown(table(cells, 'table1'))}")
+            if note := unpaired(cells):
+                parts.append(note)
     links = ", ".join(f"[{s}]({Path(os.path.relpath(folder, base), 'report.md').as_posix()})" for s, (folder, _) in found.items())
     parts.append(f"Each suite's tables, aggregates (IQM, optimality gap, probability of improvement) and figures: {links}.\n")
     if left_out := stale(root):
         parts.append(stale_note(left_out, Path(root)))
     return "\n".join(parts)
+
+
+def unpaired(cells: list[Cell]) -> str:
+    """A line naming the seeds at which BOSA and a SPOT column of a row trained on other rows
+    (`suites.pairing`), so the row compares builds, not methods; "" where every seed pairs."""
+    at = {(c.task, c.run, c.seed): c for c in cells}
+    found = [
+        f"{task} seed {seed} (BOSA and {other})"
+        for (task, run, seed), c in sorted(at.items()) if run == "bosa"
+        for other in ("spot-mix", "spot-target") if (task, other, seed) in at and pairing(c, at[task, other, seed]) is None
+    ]  # fmt: skip
+    return f"Not paired, trained on rows of other builds: {', '.join(found)}.\n" if found else ""
 
 
 def update(path: str | Path, root: str | Path) -> bool:

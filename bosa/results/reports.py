@@ -40,15 +40,16 @@ def write_suite(folder: Path, cells: list[Cell]) -> list[dict]:
     final, last = tables.table(cells, suite), tables.table(cells, suite, "last_k_mean")
     per_run, poi = tables.aggregates(cells, suite)
     diffs, diffs_last = tables.paired_differences(cells, suite), tables.paired_differences(cells, suite, "last_k_mean")
-    q = tables.q_levels(cells, suite)
+    q, audit = tables.q_levels(cells, suite), tables.filter_audits(cells)
     ci = f"95% stratified bootstrap CIs ({REPS} replicates, seed {SEED})"
     parts = [
         (final, tables.caption(cells, "Final score")), (last, tables.caption(cells, f"Mean of the last {k} evaluations")),
         (per_run, f"Over tasks, of each run's final scores: IQM and optimality gap (below {THRESHOLD:g}), {ci}."),
         *([(poi, f"Over the tasks where both ran: probability that BOSA's final score beats SPOT's on the mix, {ci}.")] if poi else []),
-        *([(diffs, f"Per task, each BOSA run's final score minus SPOT's at the seeds both ran, {ci} over those seeds.")] if diffs else []),
+        *([(diffs, "Per task, each BOSA run's final score minus SPOT's at the seeds where both trained on the same rows, with a 95% Student-t CI over those n seeds.")] if diffs else []),
         *([(diffs_last, f"The same differences of the mean of the last {k} evaluations.")] if diffs_last else []),
         *([(q, "The critic's last logged mean Q: on its batch, or on the target rows and the source rows whose TD term BOSA's filter keeps or cuts, with the share of source rows it keeps.")] if q else []),
+        *([(audit, tables.FILTER_AUDIT_CAPTION)] if audit else []),
     ]  # fmt: skip
     drawn = [*figures.task_curves(cells, folder, suite), *figures.FIGURES.get(suite, lambda *_: [])(cells, folder)]
     for old in set(folder.glob("*.png")) - set(drawn):  # a figure of cells no longer reported

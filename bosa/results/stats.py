@@ -43,6 +43,19 @@ def bootstrap(metric, groups: list[tuple[np.ndarray, ...]], reps: int = REPS, se
     return metric(groups), float(lo), float(hi)
 
 
+def t_interval(d: np.ndarray, level: float = 0.95) -> tuple[float, float, float] | None:
+    """(mean, CI) of paired differences by Student's t with n − 1 degrees of freedom; None below
+    n = 2. At 3 seeds a percentile bootstrap returns about the range of the differences (its
+    coverage near 75%); the t interval keeps its level wherever the differences are near normal."""
+    from scipy.stats import t
+
+    n = len(d)
+    if n < 2:
+        return None
+    half = float(t.ppf(0.5 + level / 2, n - 1) * d.std(ddof=1) / np.sqrt(n))
+    return float(d.mean()), float(d.mean()) - half, float(d.mean()) + half
+
+
 def mean_curve(seeds: list[list[dict]]) -> list[dict]:
     """The seeds' normalized score, mean and std (population), at the steps every one of them has
     reached; `seeds` holds each seed's evaluations (rows of evals.csv)."""

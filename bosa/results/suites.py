@@ -32,6 +32,7 @@ class Cell:
     summary: dict
     folder: Path
     algo: str  # the request's algorithm
+    sources: tuple = ()  # the request's sources: none for a run on the target alone
 
 
 def suites(root: str | Path) -> dict[Path, list[Cell]]:
@@ -41,8 +42,9 @@ def suites(root: str | Path) -> dict[Path, list[Cell]]:
     for c in ledger.cells(root):  # a damaged cell is refused here, not left out as stale
         schema.read_cell(c)
     for c in filter(ledger.current, ledger.cells(root)):
-        summary, algo = schema.summary(c / "summary.json"), schema.request(c / "request.json")["algo"]
-        found.setdefault(c.parents[2], []).append(Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, algo))
+        summary, request = schema.summary(c / "summary.json"), schema.request(c / "request.json")
+        cell = Cell(c.parents[1].name, c.parent.name, int(c.name.removeprefix("seed")), summary, c, request["algo"], tuple(request["sources"]))
+        found.setdefault(c.parents[2], []).append(cell)
     return found
 
 
@@ -89,8 +91,24 @@ def values(cells: list[Cell], key: str = "final_score") -> dict[tuple[str, str],
     return {k: np.array(v) for k, v in found.items()}
 
 
-def data_build(cell: Cell) -> tuple:
-    """What decides a dataset's arrays besides its seed: the machine's fields but its CPU's model
-    name (`bosa.zoo.provenance`). A dataset rebuilt elsewhere can differ, so two cells pair only
-    where their builds agree."""
+def _machine(cell: Cell) -> tuple:
+    """The machine's fields that decide a dataset's arrays (`bosa.zoo.provenance`), but the CPU's model name."""
     return tuple(sorted((k, str(v)) for k, v in cell.summary.get("machine", {}).items() if k not in ("cpu", "python")))
+
+
+def _target_rows(cell: Cell) -> str | None:
+    """The sha256 of the cell's target rows: recorded by its run, or its data's for a run on the target alone."""
+    return cell.summary.get("target_sha256") or (cell.summary.get("data_sha256") if not cell.sources else None)
+
+
+def pairing(a: Cell, b: Cell) -> str | None:
+    """How seeds of `a` and `b` pair: "data" where the rows both trained on have one sha256 (D_mix's
+    when both trained on it, else the target rows'), "machine" where a cell predates the target
+    rows' sha256 and both builds ran on one kind of machine, None where the rows differ: a dataset
+    rebuilt on another CPU can hold other rows (docs/zoo.md)."""
+    if a.sources and b.sources:
+        return "data" if a.summary.get("data_sha256") == b.summary.get("data_sha256") else None
+    mine, theirs = _target_rows(a), _target_rows(b)
+    if mine is not None and theirs is not None:
+        return "data" if mine == theirs else None
+    return "machine" if _machine(a) == _machine(b) else None

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bosa.results.stats import bootstrap, improvement, iqm, optimality_gap
-from bosa.results.suites import Cell, columns, data_build, tasks, values
+from bosa.results.stats import bootstrap, improvement, iqm, optimality_gap, t_interval
+from bosa.results.suites import Cell, columns, pairing, tasks, values
 
 
 def step_label(n: int) -> str:
@@ -95,15 +95,17 @@ def aggregates(cells: list[Cell], suite: str) -> tuple[list[dict], list[dict]]:
 def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") -> list[dict]:
     """Per task and BOSA run (a variant's too), its `key` (the final score, or `last_k_mean`: one
     evaluation's noise can move the final score by tens of points) minus SPOT's on the mix and on
-    the target alone at the seeds both ran on data of one build (paired: a seed shares the phases'
-    keys), with a 95% bootstrap CI over those seeds. A variant V is also set beside `spot-mix-V`
-    and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite has them, and
-    beside the BOSA run it varies: the longest run P whose name V extends as `P-...` (`lam0.5`
-    for `lam0.5-cons-0.1`, whose SPOT runs `spot-mix-lam0.5` are then its own too), else the
-    defaults' `bosa`. That last difference is the one a default's choice rests on."""
-    by_seed: dict[tuple[str, str], dict[int, tuple[float, tuple]]] = {}
+    the target alone at the seeds where both trained on the same rows (`suites.pairing`: a seed
+    shares the phases' keys), with a 95% Student-t CI over those n seeds. A variant V is also set
+    beside `spot-mix-V` and `spot-target-V`, SPOT with V's change (e.g. the same λ), where the suite
+    has them, and beside the BOSA run it varies: the longest run P whose name V extends as `P-...`
+    (`lam0.5` for `lam0.5-cons-0.1`, whose SPOT runs `spot-mix-lam0.5` are then its own too), else
+    the defaults' `bosa`. That last difference is the one a default's choice rests on. Seeds on
+    other rows are counted as unpaired; seeds paired by machine, not by the rows' sha256 (cells
+    that predate it), are marked."""
+    by_seed: dict[tuple[str, str], dict[int, Cell]] = {}
     for c in cells:
-        by_seed.setdefault((c.task, c.run), {})[c.seed] = (float(c.summary[key]), data_build(c))
+        by_seed.setdefault((c.task, c.run), {})[c.seed] = c
     labels, rows = columns(suite, cells), []
     variants = [run for run in labels if run == "bosa" or any(c.run == run and c.algo == "bosa" for c in cells)]
     for task in tasks(cells):
@@ -118,14 +120,17 @@ def paired_differences(cells: list[Cell], suite: str, key: str = "final_score") 
                 both = sorted(set(mine) & set(theirs))
                 if not both:
                     continue
-                seeds = [k for k in both if mine[k][1] == theirs[k][1]]
+                how = {k: pairing(mine[k], theirs[k]) for k in both}
+                seeds = [k for k in both if how[k] is not None]
                 row = {"task": task, "difference": f"{labels[run]} − {labels[other]}"}
                 if seeds:
-                    d = np.array([mine[k][0] - theirs[k][0] for k in seeds])
-                    mean_ci = bootstrap(lambda groups: float(groups[0][0].mean()), [(d,)])
-                    rows.append({**row, "seeds": str(len(seeds)), "mean [95% CI]": estimate(*mean_ci)})
+                    d = np.array([float(mine[k].summary[key]) - float(theirs[k].summary[key]) for k in seeds])
+                    by_machine = sum(how[k] == "machine" for k in seeds)
+                    n = f"{len(seeds)}" + (f" ({by_machine} by machine)" if by_machine else "")
+                    ci = t_interval(d)
+                    rows.append({**row, "seeds": n, "mean [95% CI]": estimate(*ci) if ci else f"{d.mean():.1f} (n = 1, no interval)"})
                 if len(seeds) < len(both):
-                    rows.append({**row, "seeds": f"{len(both) - len(seeds)} unpaired", "mean [95% CI]": "data built on another machine"})
+                    rows.append({**row, "seeds": f"{len(both) - len(seeds)} unpaired", "mean [95% CI]": "trained on other rows"})
     return rows
 
 
@@ -143,4 +148,36 @@ def q_levels(cells: list[Cell], suite: str) -> list[dict]:
             found = {k: np.array([m[k] * (100 if k == "pass_source" else 1) for m in mine if m.get(k) is not None]) for k in Q_METRICS}
             if any(len(x) for x in found.values()):
                 rows.append({"task": task, "run": label, **{name: mean_std_n(found[k]) for k, name in Q_METRICS.items()}})
+    return rows
+
+
+FILTER_AUDIT_CAPTION = (
+    "BOSA's learned filter against the simulator (`bosa.filter_audit`), mean over the seeds (n): the share of rows it "
+    "passes among the target rows its ensemble was fitted on, target rows held out (its early-stopping holdout; the "
+    "target dataset's rows outside the run's subset) and source rows; for cutting as a detector of a true one-step "
+    "mismatch above τ = the tolerance of an exact decoder and τ/100, the AUROC of −log T̂ (restorable source rows; "
+    "- where no row is past τ); the pass rate of the nearest and the farthest fifth of the source rows by distance "
+    "to the nearest fitted target state, beside the median distance of held-out target rows."
+)
+
+
+def filter_audits(cells: list[Cell]) -> list[dict]:
+    """Per task and BOSA run with a filter audit in its cells, the audit's figures over seeds."""
+    rows, groups = [], {}
+    for c in cells:
+        if "filter" in c.summary:
+            groups.setdefault((c.task, c.run), []).append(c.summary["filter"])
+    pct = lambda xs: f"{100 * np.mean(xs):.1f}" if xs else "-"
+    mean = lambda xs, f="{:.2f}": f.format(np.mean(xs)) if xs else "-"
+    for (task, run), audits in sorted(groups.items()):
+        got = lambda f: [v for a in audits if (v := f(a)) is not None]
+        detect = lambda i: got(lambda a: a["oracle"]["detection"][i]["auroc"])
+        rows.append({
+            "task": task, "run": run, "n": str(len(audits)),
+            "pass: fitted / held-out / outside / source, %": " / ".join(pct(got(lambda a, k=k: a["pass"].get(k))) for k in ("target_fitted", "target_holdout", "target_outside", "source")),
+            "AUROC at τ, τ/100": f"{mean(detect(0))}, {mean(detect(-1))}",
+            "source past τ, %": pct(got(lambda a: a["oracle"].get("above"))),
+            "pass near / far, %": f"{pct(got(lambda a: a['novelty']['bins'][0]['pass']))} / {pct(got(lambda a: a['novelty']['bins'][-1]['pass']))}",
+            "distance: source / held-out target": f"{mean(got(lambda a: a['novelty']['source_median']))} / {mean(got(lambda a: a['novelty']['target_outside_median']))}",
+        })  # fmt: skip
     return rows
