@@ -219,7 +219,7 @@ def test_seeds_trained_on_other_rows_are_not_paired(results, tmp_path):
     shutil.copytree(results / "paper" / "sensitivity", suite)
     summary = suite / "hopper-50pct" / "spot-mix" / "seed1" / "summary.json"
     cell = json.loads(summary.read_text())
-    summary.write_text(json.dumps({**cell, "data_sha256": "0" * 64}))  # D_mix built elsewhere: other rows
+    summary.write_text(json.dumps({**cell, "data_sha256": "0" * 64, "target_sha256": "0" * 64}))  # rows built elsewhere
     schema.seal_cell(summary.parent, json.loads((summary.parent / "request.json").read_text()))
     rows = [r for r in tables.paired_differences(suites.suites(suite)[suite], "table1") if r["task"] == "hopper-50pct"]
     assert [(r["difference"], r["seeds"]) for r in rows] == [("BOSA − SPOT mix", "1"), ("BOSA − SPOT mix", "1 unpaired")]
