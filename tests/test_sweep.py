@@ -163,7 +163,9 @@ def test_shipped_specs_name_real_algorithms_datasets_and_settings(spec):
         variant, quality = collect.parse_name(run.target)
         sets = [*run.sets, f"steps={run.steps}"] if run.steps else list(run.sets)
         _, train_cfg = engine.resolve(algos.get(run.algo, sets), sets, run.env or variant, quality, tier=run.tier)  # raises on a bad --set
-        assert {run.target, *(s for s in run.sources if not is_augmentation(s))} <= names, run
+        datasets = {run.target, *(s for s in run.sources if not is_augmentation(s))}
+        listed = {f"{collect.behavior_of(n)}-{collect.parse_name(n)[1]}" if "@" in n else n for n in datasets}  # whose policies collect it
+        assert listed <= names, run
         assert 0 < run.target_fraction <= 1 and train_cfg.steps >= 100_000, run
 
 
