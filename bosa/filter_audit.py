@@ -25,7 +25,7 @@ import jax
 import numpy as np
 from scipy.stats import rankdata
 
-from bosa import atomic, checkpoint, plotting
+from bosa import atomic, checkpoint, envs, plotting
 from bosa.algos import bosa, common, transition_filter
 from bosa.data import SOURCE, TARGET, Dataset, fingerprint, oracle
 from bosa.engine.chunk import init_state, make_spec, phase_key
@@ -93,12 +93,13 @@ def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: in
         sample = outside.take(_sample(np.arange(len(outside)), seed))
         rates["target_outside"] = _share(_ensemble_logp(run_dir, config, mixed, sample, seed) > config.filter_threshold)
     std = mixed.normalization()[1]
-    truth = oracle.cached(mixed, env, fingerprint(mixed))
+    tolerance = oracle.filter_tolerance(mixed.obs_dim, config.kl_weight, config.filter_threshold)
+    simulated = env is not None and envs.parse_variant(env)[0] in oracle.RESTORABLE
+    truth = oracle.cached(mixed, env, fingerprint(mixed)) if simulated else oracle.Truth(np.full(mixed.next_observations.shape, np.nan, np.float32), np.zeros(len(mixed), bool))
     mismatch = oracle.squared_mismatch(mixed, truth, std)
     known = source & truth.restorable
-    tolerance = oracle.filter_tolerance(mixed.obs_dim, config.kl_weight, config.filter_threshold)
     detection = []
-    for fraction in TAU_FRACTIONS:
+    for fraction in TAU_FRACTIONS if simulated else ():
         tau = fraction * tolerance
         bad, cut = mismatch[known] > tau, ~passed[known]
         detection.append({
@@ -117,13 +118,14 @@ def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: in
     reference = outside.observations[_sample(np.arange(len(outside)), seed)] / std if outside is not None and len(outside) else None
     out = {
         "threshold": float(config.filter_threshold), "tolerance": float(tolerance), "filter_by": config.filter_by, "pass": rates,
-        "oracle": {**oracle.summary(mismatch[source], truth.restorable[source], tolerance), "detection": detection},
+        "oracle": {**oracle.summary(mismatch[source], truth.restorable[source], tolerance), "detection": detection} if simulated else None,
         "novelty": {
             "bins": novelty, "source_median": float(np.median(distance)),
             "target_outside_median": float(np.median(nearest_distance(reference, fitted_states))) if reference is not None else None,
         },
     }  # fmt: skip
-    figure(run_dir / "filter.png", logp, mismatch, mixed.domain, truth.restorable, config.filter_threshold, tolerance, seed)
+    if simulated:
+        figure(run_dir / "filter.png", logp, mismatch, mixed.domain, truth.restorable, config.filter_threshold, tolerance, seed)
     atomic.write_json(run_dir / "filter.json", out)
     return out
 
@@ -149,11 +151,12 @@ def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tol
 
 
 def write_for_run(run_dir: Path, mixed: Dataset, env: str, seed: int, outside: Dataset | None) -> dict | None:
-    """`audit` for a BOSA run that fitted the filter (reads its `config.json`); None for any other run."""
+    """`audit` for a BOSA run that fitted the filter on source rows (reads its `config.json`); None for
+    any other run. Without a simulator the oracle can restore (`oracle.RESTORABLE`) its `oracle` is None."""
     record = json.loads((Path(run_dir) / "config.json").read_text())
     if record.get("algo") != "bosa":
         return None
     config = from_dict(bosa.Config, record["config"])
-    if not bosa.uses_filter(config) or not (Path(run_dir) / "columns-transition.npz").exists():
-        return None
+    if not bosa.uses_filter(config) or not (Path(run_dir) / "columns-transition.npz").exists() or not (mixed.domain == SOURCE).any():
+        return None  # no filter, or no source row for it to judge
     return audit(Path(run_dir), config, mixed, env, seed, outside)

@@ -52,11 +52,11 @@ def test_resume_reaches_same_params(tmp_path):
     sac.train("hopper-joint", 1000, cfg, out=tmp_path / "b", progress=False, log=quiet)
     with pytest.raises(UserError, match="--resume"):
         sac.train("hopper-joint", 1500, cfg, out=tmp_path / "b", progress=False, log=quiet)
-    state_path = tmp_path / "b/state.msgpack"  # a run whose config lacks a later field resumes with its default
+    state_path = tmp_path / "b/state.msgpack"  # an older run, whose config lacks a later field, resumes with its default
     raw = serialization.msgpack_restore(state_path.read_bytes())
     meta = json.loads(raw["meta"])
     del meta["config"]["target_entropy"]
-    state_path.write_bytes(serialization.msgpack_serialize({**raw, "meta": json.dumps(meta)}))
+    state_path.write_bytes(serialization.msgpack_serialize({"state": raw["state"], "meta": json.dumps(meta)}))  # and no checksum yet
     sac.train("hopper-joint", 1500, cfg, out=tmp_path / "b", resume=True, progress=False, log=quiet)
     a = np.load(tmp_path / "a/snapshots/step0001500.npz")
     b = np.load(tmp_path / "b/snapshots/step0001500.npz")

@@ -171,12 +171,12 @@ def filter_audits(cells: list[Cell]) -> list[dict]:
     mean = lambda xs, f="{:.2f}": f.format(np.mean(xs)) if xs else "-"
     for (task, run), audits in sorted(groups.items()):
         got = lambda f: [v for a in audits if (v := f(a)) is not None]
-        detect = lambda i: got(lambda a: a["oracle"]["detection"][i]["auroc"])
+        detect = lambda i: got(lambda a: a["oracle"]["detection"][i]["auroc"] if a["oracle"] else None)
         rows.append({
             "task": task, "run": run, "n": str(len(audits)),
             "pass: fitted / held-out / outside / source, %": " / ".join(pct(got(lambda a, k=k: a["pass"].get(k))) for k in ("target_fitted", "target_holdout", "target_outside", "source")),
             "AUROC at τ, τ/100": f"{mean(detect(0))}, {mean(detect(-1))}",
-            "source past τ, %": pct(got(lambda a: a["oracle"].get("above"))),
+            "source past τ, %": pct(got(lambda a: a["oracle"].get("above") if a["oracle"] else None)),
             "pass near / far, %": f"{pct(got(lambda a: a['novelty']['bins'][0]['pass']))} / {pct(got(lambda a: a['novelty']['bins'][-1]['pass']))}",
             "distance: source / held-out target": f"{mean(got(lambda a: a['novelty']['source_median']))} / {mean(got(lambda a: a['novelty']['target_outside_median']))}",
         })  # fmt: skip
