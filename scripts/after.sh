@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # scripts/after.sh RUN_DIR COMMAND...: run COMMAND once RUN_DIR has finished (its result.json), else
-# say so and exit 0, so a queue line that copies RUN_DIR's phases (--phases-from) waits its turn.
+# say so and exit 75, so a queue line that copies RUN_DIR's phases (--phases-from) waits its turn.
 set -uo pipefail
 run="$1"; shift
 if [ -f "$run/result.json" ]; then exec "$@"; fi
-echo "not yet: $run has not finished; skipped: $*"
+echo "not yet: $run has not finished: $*"
+exit 75  # the queue tries this line again later (scripts/queue.sh)
