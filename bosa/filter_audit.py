@@ -18,7 +18,6 @@ Held-out rows and the novelty distances use a seeded sample of at most `SAMPLE` 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import jax
@@ -28,6 +27,7 @@ from scipy.stats import rankdata
 from bosa import atomic, checkpoint, envs, plotting
 from bosa.algos import bosa, common, transition_filter
 from bosa.data import SOURCE, TARGET, Dataset, fingerprint, oracle
+from bosa.engine import rundir
 from bosa.engine.chunk import init_state, make_spec, phase_key
 from bosa.engine.config import from_dict
 
@@ -79,8 +79,9 @@ def _ensemble_logp(run_dir: Path, config: bosa.Config, mixed: Dataset, rows: Dat
     return np.asarray(logp)
 
 
-def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: int, outside: Dataset | None = None) -> dict:
-    """The audit of BOSA run `run_dir` on D_mix `mixed`; `outside`: target rows the run never saw."""
+def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str | None, seed: int, outside: Dataset | None = None) -> dict:
+    """The audit of BOSA run `run_dir` on D_mix `mixed`; `outside`: target rows the run never saw.
+    Its `oracle` part (and the figure) needs an env the oracle restores (`oracle.RESTORABLE`)."""
     with np.load(run_dir / "columns-transition.npz") as f:
         logp = f["transition_logp"]
     passed = logp > config.filter_threshold
@@ -88,24 +89,13 @@ def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: in
     xy = np.concatenate([mixed.observations, mixed.actions, mixed.next_observations], 1)
     holdout = np.asarray(common.held_out(xy, config.transition_holdout)) & target if config.transition_holdout else np.zeros(len(mixed), bool)
     fitted = target & ~holdout
-    rates = {"target_fitted": _share(passed[fitted]), "target_holdout": _share(passed[holdout]), "source": _share(passed[source])}
-    if outside is not None and len(outside):
-        sample = outside.take(_sample(np.arange(len(outside)), seed))
-        rates["target_outside"] = _share(_ensemble_logp(run_dir, config, mixed, sample, seed) > config.filter_threshold)
     std = mixed.normalization()[1]
+    unseen = outside.take(_sample(np.arange(len(outside)), seed)) if outside is not None and len(outside) else None
+    rates = {"target_fitted": _share(passed[fitted]), "target_holdout": _share(passed[holdout]), "source": _share(passed[source])}
+    if unseen is not None:
+        rates["target_outside"] = _share(_ensemble_logp(run_dir, config, mixed, unseen, seed) > config.filter_threshold)
     tolerance = oracle.filter_tolerance(mixed.obs_dim, config.kl_weight, config.filter_threshold)
     simulated = env is not None and envs.parse_variant(env)[0] in oracle.RESTORABLE
-    truth = oracle.cached(mixed, env, fingerprint(mixed)) if simulated else oracle.Truth(np.full(mixed.next_observations.shape, np.nan, np.float32), np.zeros(len(mixed), bool))
-    mismatch = oracle.squared_mismatch(mixed, truth, std)
-    known = source & truth.restorable
-    detection = []
-    for fraction in TAU_FRACTIONS if simulated else ():
-        tau = fraction * tolerance
-        bad, cut = mismatch[known] > tau, ~passed[known]
-        detection.append({
-            "tau": float(tau), "positives": int(bad.sum()), "recall": _share(cut[bad]), "precision": _share(bad[cut]),
-            "auroc": auroc(-logp[known], bad),
-        })  # fmt: skip
     fitted_states = mixed.observations[fitted] / std
     queries = _sample(np.flatnonzero(source), seed)
     distance = nearest_distance(mixed.observations[queries] / std, fitted_states)
@@ -115,19 +105,34 @@ def audit(run_dir: Path, config: bosa.Config, mixed: Dataset, env: str, seed: in
         {"from": float(edges[b]), "to": float(edges[b + 1]), "rows": int((bins == b).sum()), "pass": _share(passed[queries][bins == b])}
         for b in range(NOVELTY_BINS)
     ]
-    reference = outside.observations[_sample(np.arange(len(outside)), seed)] / std if outside is not None and len(outside) else None
     out = {
         "threshold": float(config.filter_threshold), "tolerance": float(tolerance), "filter_by": config.filter_by, "pass": rates,
-        "oracle": {**oracle.summary(mismatch[source], truth.restorable[source], tolerance), "detection": detection} if simulated else None,
+        "oracle": _against_oracle(run_dir, mixed, env, logp, passed, std, tolerance, config.filter_threshold, seed) if simulated else None,
         "novelty": {
             "bins": novelty, "source_median": float(np.median(distance)),
-            "target_outside_median": float(np.median(nearest_distance(reference, fitted_states))) if reference is not None else None,
+            "target_outside_median": float(np.median(nearest_distance(unseen.observations / std, fitted_states))) if unseen is not None else None,
         },
     }  # fmt: skip
-    if simulated:
-        figure(run_dir / "filter.png", logp, mismatch, mixed.domain, truth.restorable, config.filter_threshold, tolerance, seed)
     atomic.write_json(run_dir / "filter.json", out)
     return out
+
+
+def _against_oracle(run_dir: Path, mixed: Dataset, env: str, logp, passed, std, tolerance: float, threshold: float, seed: int) -> dict:
+    """The source rows' true mismatch, and "cut" as a detector of a mismatch above τ; draws `filter.png`."""
+    truth = oracle.cached(mixed, env, fingerprint(mixed))
+    mismatch = oracle.squared_mismatch(mixed, truth, std)
+    source = mixed.domain == SOURCE
+    known = source & truth.restorable
+    detection = []
+    for fraction in TAU_FRACTIONS:
+        tau = fraction * tolerance
+        bad, cut = mismatch[known] > tau, ~passed[known]
+        detection.append({
+            "tau": float(tau), "positives": int(bad.sum()), "recall": _share(cut[bad]), "precision": _share(bad[cut]),
+            "auroc": auroc(-logp[known], bad),
+        })  # fmt: skip
+    figure(run_dir / "filter.png", logp, mismatch, mixed.domain, truth.restorable, threshold, tolerance, seed)
+    return {**oracle.summary(mismatch[source], truth.restorable[source], tolerance), "detection": detection}
 
 
 def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tolerance: float, seed: int) -> Path:
@@ -150,10 +155,10 @@ def figure(path: Path, logp, mismatch, domain, restorable, threshold: float, tol
     return plotting.save(fig, path, dpi=90)
 
 
-def write_for_run(run_dir: Path, mixed: Dataset, env: str, seed: int, outside: Dataset | None) -> dict | None:
+def write_for_run(run_dir: Path, mixed: Dataset, env: str | None, seed: int, outside: Dataset | None) -> dict | None:
     """`audit` for a BOSA run that fitted the filter on source rows (reads its `config.json`); None for
     any other run. Without a simulator the oracle can restore (`oracle.RESTORABLE`) its `oracle` is None."""
-    record = json.loads((Path(run_dir) / "config.json").read_text())
+    record = rundir.read_record(Path(run_dir) / "config.json")
     if record.get("algo") != "bosa":
         return None
     config = from_dict(bosa.Config, record["config"])

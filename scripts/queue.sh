@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Work the queue (scripts/queue.txt, or $QUEUE) on one core, resumably. Every session starts both cores so:
+# Work the queue (scripts/queue.txt, or $QUEUE) on one core, resumably. Start both cores so, first thing on a machine:
 #   mkdir -p ~/.cache/bosa && for c in 0 1; do nohup scripts/queue.sh $c >> ~/.cache/bosa/queue-core$c.log 2>&1 & done
 # (`runs/` is then a link to $BOSA_DATA/runs.)
 # A line ends when its command exits; a failed line is logged and the next one starts. A line that
